@@ -1,0 +1,35 @@
+"""jaxmoc: differentiable motion-capture compression in JAX.
+
+Pipeline (DESIGN.md §1): a PGA pose model of the inner-joint rotations, the end-joint and root
+trajectories through multiscale pyramids, and decoding by batched inverse kinematics in PGA
+coordinates.
+"""
+
+from .errors import InvalidMotionError, JaxmocError, JmocFormatError, MotionFormatError
+from .io import load, sample_path, save
+from .kinematics import Kinematics, motion_global_positions
+from .skeleton import Motion, Skeleton
+
+__version__ = "0.1.0"
+
+
+def global_positions(motion: Motion):
+    """``(T, M, 3)`` NumPy array of global positions of every joint and End Site, file units."""
+    import numpy as np
+
+    return np.asarray(motion_global_positions(motion))
+
+
+__all__ = [
+    "InvalidMotionError",
+    "JaxmocError",
+    "JmocFormatError",
+    "Kinematics",
+    "Motion",
+    "MotionFormatError",
+    "Skeleton",
+    "global_positions",
+    "load",
+    "sample_path",
+    "save",
+]

@@ -1,0 +1,106 @@
+"""Forward kinematics, level by level over the tree depth (pure, jitted, differentiable).
+
+All joints of one depth are computed at once from the level above, so the traced program has one
+step per tree level (9 for CMU's 31 joints) instead of one per joint; DESIGN.md §5 measured the
+per-joint version compiling for minutes once vmapped and differentiated.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import quaternions as quat
+from .skeleton import Motion, Skeleton
+
+__all__ = ["Kinematics", "global_positions", "motion_global_positions"]
+
+
+class Kinematics(eqx.Module):
+    """The static structure of a skeleton, ready for batched FK.
+
+    Build with :meth:`from_skeleton`. The depth-sorted permutation is internal; every input and
+    output is in the skeleton's own joint order, points being joints then End Sites (``M`` of them).
+    """
+
+    offsets: jax.Array  # (J, 3) rest offsets, file units
+    end_sites: jax.Array  # (S, 3)
+    level_joints: tuple[tuple[int, ...], ...] = eqx.field(static=True)
+    level_parents: tuple[tuple[int, ...], ...] = eqx.field(static=True)  # positions in the depth-sorted arrays
+    inverse_order: tuple[int, ...] = eqx.field(static=True)
+    end_site_parents: tuple[int, ...] = eqx.field(static=True)
+
+    @classmethod
+    def from_skeleton(cls, skeleton: Skeleton, dtype=jnp.float32) -> "Kinematics":
+        parents = skeleton.parents
+        depth = np.zeros(len(parents), np.int64)
+        for j in range(1, len(parents)):
+            depth[j] = depth[parents[j]] + 1
+        order = np.argsort(depth, kind="stable")
+        position = np.empty_like(order)
+        position[order] = np.arange(len(order))
+        level_joints, level_parents = [], []
+        for d in range(int(depth.max()) + 1):
+            joints = order[depth[order] == d]
+            level_joints.append(tuple(int(j) for j in joints))
+            level_parents.append(tuple(int(position[parents[j]]) if d else -1 for j in joints))
+        return cls(
+            offsets=jnp.asarray(skeleton.offsets, dtype),
+            end_sites=jnp.asarray(skeleton.end_sites, dtype),
+            level_joints=tuple(level_joints),
+            level_parents=tuple(level_parents),
+            inverse_order=tuple(int(p) for p in position),
+            end_site_parents=tuple(int(p) for p in skeleton.end_site_parents),
+        )
+
+    @property
+    def num_joints(self) -> int:
+        return len(self.inverse_order)
+
+    def transforms(self, root_position, rotations, translations=None):
+        """Global rotations ``(..., J, 4)`` and positions ``(..., J, 3)`` of every joint.
+
+        Args:
+            root_position: ``(..., 3)`` root position, file units.
+            rotations: ``(..., J, 4)`` local rotations (unit quaternions, file joint order).
+            translations: optional ``(..., J, 3)`` local translations replacing the offsets
+                (files that animate positions of inner joints); the root's entry is ignored.
+        """
+        local_t = self.offsets if translations is None else translations
+        local_t = jnp.broadcast_to(local_t, rotations.shape[:-1] + (3,))
+        g_levels = [rotations[..., self.level_joints[0], :]]
+        p_levels = [root_position[..., None, :]]
+        g_all, p_all = g_levels[0], p_levels[0]
+        for joints, parents in zip(self.level_joints[1:], self.level_parents[1:]):
+            g_parent = g_all[..., parents, :]
+            p_parent = p_all[..., parents, :]
+            g = quat.multiply(g_parent, rotations[..., joints, :])
+            p = p_parent + quat.rotate(g_parent, local_t[..., joints, :])
+            g_all = jnp.concatenate([g_all, g], axis=-2)
+            p_all = jnp.concatenate([p_all, p], axis=-2)
+        back = np.asarray(self.inverse_order)
+        return g_all[..., back, :], p_all[..., back, :]
+
+    def positions(self, root_position, rotations, translations=None) -> jax.Array:
+        """Global positions ``(..., M, 3)`` of all joints then all End Sites (see :meth:`transforms`)."""
+        g, p = self.transforms(root_position, rotations, translations)
+        if not self.end_site_parents:
+            return p
+        parents = np.asarray(self.end_site_parents)
+        ends = p[..., parents, :] + quat.rotate(g[..., parents, :], self.end_sites)
+        return jnp.concatenate([p, ends], axis=-2)
+
+
+@eqx.filter_jit
+def global_positions(kinematics: Kinematics, root_positions, rotations, translations=None) -> jax.Array:
+    """Jitted :meth:`Kinematics.positions` for a whole clip: ``(T, 3), (T, J, 4) -> (T, M, 3)``."""
+    return kinematics.positions(root_positions, rotations, translations)
+
+
+def motion_global_positions(motion: Motion, dtype=jnp.float32) -> jax.Array:
+    """``(T, M, 3)`` global positions of every joint and End Site of a motion, file units."""
+    kin = Kinematics.from_skeleton(motion.skeleton, dtype)
+    tr = None if motion.joint_translations is None else jnp.asarray(motion.joint_translations, dtype)
+    return global_positions(kin, jnp.asarray(motion.root_positions, dtype), jnp.asarray(motion.rotations, dtype), tr)

@@ -1,0 +1,278 @@
+"""Unit quaternions and the SO(3) maps, as pure ``jax.numpy`` functions.
+
+Conventions (DESIGN.md §2-3):
+
+* a quaternion is an array ``(..., 4)`` in ``(w, x, y, z)`` order, Hamilton product;
+* a rotation vector is ``(..., 3)``: axis times angle in radians;
+* matrices act on column vectors, ``(..., 3, 3)``;
+* ``exp(v) = (cos(|v|/2), sin(|v|/2) v/|v|)``, ``log`` is its inverse on the hemisphere ``w >= 0``.
+
+Every function broadcasts over leading axes and is ``jit``/``vmap``/``grad``-able; ``exp`` and ``log``
+use series near 0 and stay finite (with finite gradients) at the identity and at a half turn.
+
+The conversions (products, matrices, Euler angles) also accept NumPy arrays and then compute in
+NumPy at the input's precision: the file readers and writers use them in float64, so that a file
+round trip loses nothing to float32.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = [
+    "identity",
+    "multiply",
+    "conjugate",
+    "inverse",
+    "normalize",
+    "rotate",
+    "exp",
+    "log",
+    "from_matrix",
+    "to_matrix",
+    "from_euler",
+    "to_euler",
+    "euler_track",
+    "make_continuous",
+    "slerp",
+    "geodesic_distance",
+    "EULER_ORDERS",
+]
+
+EULER_ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
+_AXIS = {"X": 0, "Y": 1, "Z": 2}
+
+
+def _xp(*arrays):
+    """NumPy for NumPy inputs, ``jax.numpy`` for JAX arrays and tracers."""
+    return jnp if any(isinstance(a, jax.Array) for a in arrays) else np
+
+
+def identity(shape: tuple[int, ...] = (), dtype=jnp.float32) -> jax.Array:
+    """The identity rotation, broadcast to ``shape + (4,)``."""
+    return jnp.broadcast_to(jnp.array([1.0, 0.0, 0.0, 0.0], dtype), (*shape, 4))
+
+
+def multiply(p: jax.Array, q: jax.Array) -> jax.Array:
+    """Hamilton product ``p q`` (apply ``q`` first, then ``p``). Shapes ``(..., 4)``."""
+    xp = _xp(p, q)
+    pw, px, py, pz = xp.moveaxis(p, -1, 0)
+    qw, qx, qy, qz = xp.moveaxis(q, -1, 0)
+    return xp.stack(
+        [
+            pw * qw - px * qx - py * qy - pz * qz,
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw,
+        ],
+        axis=-1,
+    )
+
+
+def conjugate(q: jax.Array) -> jax.Array:
+    """``(w, -x, -y, -z)``: the inverse of a unit quaternion."""
+    xp = _xp(q)
+    return q * xp.asarray([1.0, -1.0, -1.0, -1.0], dtype=q.dtype)
+
+
+inverse = conjugate
+
+
+def normalize(q: jax.Array) -> jax.Array:
+    """Scale to unit norm. Shape ``(..., 4)``."""
+    xp = _xp(q)
+    return q / xp.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def rotate(q: jax.Array, v: jax.Array) -> jax.Array:
+    """Rotate vectors ``v (..., 3)`` by unit quaternions ``q (..., 4)``."""
+    xp = _xp(q, v)
+    w = q[..., :1]
+    u = q[..., 1:]
+    t = 2.0 * xp.cross(u, v)
+    return v + w * t + xp.cross(u, t)
+
+
+def _safe_squared_norm(v: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """``|v|^2``, a copy of it that is 1 where it is tiny, and the tiny mask.
+
+    The safe copy keeps both ``jnp.where`` branches finite, so gradients stay finite at 0.
+    """
+    xp = _xp(v)
+    sq = xp.sum(v * v, axis=-1, keepdims=True)
+    small = sq < 1e-10
+    return sq, xp.where(small, 1.0, sq), small
+
+
+def exp(v: jax.Array) -> jax.Array:
+    """Rotation vectors ``(..., 3)`` (radians) to unit quaternions ``(..., 4)``."""
+    xp = _xp(v)
+    sq, safe_sq, small = _safe_squared_norm(v)
+    angle = xp.sqrt(safe_sq)
+    # Taylor series of cos(|v|/2) and sin(|v|/2)/|v| near zero.
+    w = xp.where(small, 1.0 - sq / 8.0, xp.cos(0.5 * angle))
+    s = xp.where(small, 0.5 - sq / 48.0, xp.sin(0.5 * angle) / angle)
+    return xp.concatenate([w, s * v], axis=-1)
+
+
+def log(q: jax.Array) -> jax.Array:
+    """Unit quaternions ``(..., 4)`` to rotation vectors ``(..., 3)`` with angle in ``[0, pi]``.
+
+    ``q`` and ``-q`` give the same result (the hemisphere ``w >= 0`` is taken first).
+    """
+    xp = _xp(q)
+    q = xp.where(q[..., :1] < 0, -q, q)
+    w = q[..., :1]
+    u = q[..., 1:]
+    sq, safe_sq, small = _safe_squared_norm(u)
+    s = xp.sqrt(safe_sq)
+    # 2 atan2(|u|, w) is accurate at both ends, unlike acos(w) near w = 1.
+    safe_w = xp.where(small, w, 1.0)
+    series = 2.0 / safe_w * (1.0 - sq / (3.0 * safe_w * safe_w))
+    scale = xp.where(small, series, 2.0 * xp.arctan2(s, w) / s)
+    return scale * u
+
+
+def to_matrix(q: jax.Array) -> jax.Array:
+    """Unit quaternions ``(..., 4)`` to rotation matrices ``(..., 3, 3)``."""
+    xp = _xp(q)
+    w, x, y, z = xp.moveaxis(q, -1, 0)
+    return xp.stack(
+        [
+            xp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            xp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            xp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=-2,
+    )
+
+
+def from_matrix(m: jax.Array) -> jax.Array:
+    """Rotation matrices ``(..., 3, 3)`` to unit quaternions ``(..., 4)`` with ``w >= 0``.
+
+    Uses the numerically best of the four Shepperd candidates per matrix.
+    """
+    xp = _xp(m)
+    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
+    trace = m00 + m11 + m22
+    cands = xp.stack(
+        [
+            xp.stack([1 + trace, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1),
+            xp.stack([m[..., 2, 1] - m[..., 1, 2], 1 + m00 - m11 - m22, m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0]], -1),
+            xp.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0], 1 - m00 + m11 - m22, m[..., 1, 2] + m[..., 2, 1]], -1),
+            xp.stack([m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1], 1 - m00 - m11 + m22], -1),
+        ],
+        axis=-2,
+    )
+    best = xp.argmax(xp.stack([trace, m00, m11, m22], -1), axis=-1)
+    q = xp.take_along_axis(cands, best[..., None, None], axis=-2)[..., 0, :]
+    q = normalize(q)
+    return xp.where(q[..., :1] < 0, -q, q)
+
+
+def _axis_quaternion(axis: int, angle: jax.Array) -> jax.Array:
+    xp = _xp(angle)
+    half = 0.5 * angle
+    zeros = xp.zeros_like(half)
+    parts = [xp.cos(half), zeros, zeros, zeros]
+    parts[1 + axis] = xp.sin(half)
+    return xp.stack(parts, axis=-1)
+
+
+def from_euler(angles: jax.Array, order: str, degrees: bool = False) -> jax.Array:
+    """Euler angles ``(..., 3)`` to quaternions, BVH convention.
+
+    ``order`` names the axes in the order the angles are listed, e.g. ``"ZYX"`` for a BVH
+    ``Zrotation Yrotation Xrotation`` line; the rotation is ``R = R_Z(a0) R_Y(a1) R_X(a2)``
+    acting on column vectors (the last listed axis is applied to the vector first).
+    """
+    xp = _xp(angles)
+    order = order.upper()
+    if order not in EULER_ORDERS:
+        raise ValueError(f"unknown Euler order {order!r}; expected one of {EULER_ORDERS}")
+    if degrees:
+        angles = xp.deg2rad(angles)
+    q = _axis_quaternion(_AXIS[order[0]], angles[..., 0])
+    q = multiply(q, _axis_quaternion(_AXIS[order[1]], angles[..., 1]))
+    return multiply(q, _axis_quaternion(_AXIS[order[2]], angles[..., 2]))
+
+
+def to_euler(q: jax.Array, order: str, degrees: bool = False) -> jax.Array:
+    """Quaternions to Euler angles ``(..., 3)`` such that ``from_euler(to_euler(q, o), o)`` is ``±q``.
+
+    Middle angle in ``[-pi/2, pi/2]``, the others in ``(-pi, pi]``. At gimbal lock the last angle is 0.
+    """
+    xp = _xp(q)
+    order = order.upper()
+    if order not in EULER_ORDERS:
+        raise ValueError(f"unknown Euler order {order!r}; expected one of {EULER_ORDERS}")
+    i, j, k = (_AXIS[a] for a in order)
+    # R = R_i(a) R_j(b) R_k(c). With sign = parity of (i, j, k):
+    # R[i, k] = sign * sin(b); the rest follow from the standard decomposition.
+    sign = 1.0 if (j - i) % 3 == 1 else -1.0
+    r = to_matrix(q)
+    sin_b = xp.clip(sign * r[..., i, k], -1.0, 1.0)
+    b = xp.arcsin(sin_b)
+    cos_b = xp.sqrt(xp.maximum(1.0 - sin_b * sin_b, 0.0))
+    locked = cos_b < 1e-6
+    a = xp.arctan2(-sign * r[..., j, k], r[..., k, k])
+    c = xp.arctan2(-sign * r[..., i, j], r[..., i, i])
+    # Gimbal lock: only a + c (or a - c) is defined; put it all in a.
+    a_locked = xp.arctan2(sign * r[..., k, j], r[..., j, j])
+    a = xp.where(locked, a_locked, a)
+    c = xp.where(locked, 0.0, c)
+    out = xp.stack([a, b, c], axis=-1)
+    return xp.rad2deg(out) if degrees else out
+
+
+def make_continuous(q: jax.Array, axis: int = 0) -> jax.Array:
+    """Flip signs along ``axis`` so that consecutive samples lie in the same hemisphere."""
+    xp = _xp(q)
+    q = xp.moveaxis(q, axis, 0)
+    dots = xp.sum(q[1:] * q[:-1], axis=-1, keepdims=True)
+    flips = xp.concatenate([xp.ones_like(dots[:1]), xp.where(dots < 0, -1.0, 1.0)], axis=0)
+    return xp.moveaxis(q * xp.cumprod(flips, axis=0), 0, axis)
+
+
+def slerp(p: jax.Array, q: jax.Array, t: jax.Array) -> jax.Array:
+    """Geodesic interpolation from ``p`` (t = 0) to ``q`` (t = 1), the short way round."""
+    xp = _xp(p, q, t)
+    d = log(multiply(conjugate(p), q))
+    return multiply(p, exp(xp.asarray(t)[..., None] * d))
+
+
+def geodesic_distance(p: jax.Array, q: jax.Array) -> jax.Array:
+    """Rotation angle in radians, in ``[0, pi]``, between ``p`` and ``q``. Shape ``(...)``."""
+    xp = _xp(p, q)
+    return xp.linalg.norm(log(multiply(conjugate(p), q)), axis=-1)
+
+
+def euler_track(q: np.ndarray, axes: str) -> np.ndarray:
+    """Euler angles of a rotation track for 1 to 3 listed axes, continuous over time (NumPy only).
+
+    ``q`` is ``(T, 4)``; ``axes`` lists the axes as a BVH CHANNELS line does (``"ZYX"``, or fewer,
+    e.g. ``"ZX"`` for a 2-dof joint: ``R = R_Z R_X``). Returns ``(T, len(axes))`` radians. Each frame
+    takes, of the equivalent Euler triples (the two solutions, each up to multiples of 2 pi), the one
+    nearest the previous frame's, so angles do not jump by 360°. Rotations outside the span of fewer
+    than three axes are projected: a missing axis is put in the middle of the order, where its angle
+    (dropped) is smallest and gimbal lock cannot occur.
+    """
+    axes = axes.upper()
+    missing = "".join(a for a in "XYZ" if a not in axes)
+    full = axes if len(axes) == 3 else axes[0] + missing[:1] + axes[1:] + missing[1:]
+    angles = to_euler(np.asarray(q, np.float64), full)
+    # The second solution changes the middle angle to pi - b, which a dropped axis cannot carry.
+    candidates = [angles]
+    if len(axes) == 3:
+        alt = angles + np.array([np.pi, 0.0, np.pi])
+        alt[:, 1] = np.pi - angles[:, 1]
+        candidates.append(alt)
+    two_pi = 2.0 * np.pi
+    out = np.empty_like(angles)
+    out[0] = angles[0]
+    for i in range(1, len(angles)):
+        options = [c[i] + two_pi * np.round((out[i - 1] - c[i]) / two_pi) for c in candidates]
+        out[i] = min(options, key=lambda o: float(np.sum((o - out[i - 1]) ** 2)))
+    return out[:, [full.index(a) for a in axes]]

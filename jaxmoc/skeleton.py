@@ -1,0 +1,231 @@
+"""The data model: :class:`Skeleton` (the hierarchy) and :class:`Motion` (a clip on it).
+
+Both are plain containers of NumPy arrays, read by the file formats and written by the decoder;
+the JAX stages take their arrays. Conventions are DESIGN.md §2: quaternions ``(w, x, y, z)``,
+distances in the file's own unit, public arrays in the file's joint order.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Sequence
+
+import numpy as np
+
+from .errors import InvalidMotionError
+
+__all__ = ["Skeleton", "Motion", "CM_PER_UNIT_CMU"]
+
+#: CMU's ASF/AMC length unit (and that of its BVH conversions): 1/0.45 inch, in centimetres.
+CM_PER_UNIT_CMU = 2.54 / 0.45
+
+POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
+ROTATION_CHANNELS = ("Xrotation", "Yrotation", "Zrotation")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Skeleton:
+    """A joint hierarchy.
+
+    Attributes:
+        names: joint names, ``J`` of them, in file order (the root first).
+        parents: ``(J,)`` int, parent index of each joint, ``-1`` for the root; parents come first.
+        offsets: ``(J, 3)`` rest offset of each joint from its parent, in file units.
+        channels: per joint, the channel names in file order (BVH names, e.g. ``"Zrotation"``).
+        end_sites: ``(S, 3)`` End Site offsets from their parent joint (leaf markers, no channels).
+        end_site_parents: ``(S,)`` int, the joint each End Site hangs from.
+        cm_per_unit: centimetres per file unit (detected from the standing height or given).
+        source_format: ``"bvh"`` or ``"asf"``; the ASF extras live in ``asf`` (axis, dofs, limits).
+    """
+
+    names: tuple[str, ...]
+    parents: np.ndarray
+    offsets: np.ndarray
+    channels: tuple[tuple[str, ...], ...]
+    end_sites: np.ndarray
+    end_site_parents: np.ndarray
+    cm_per_unit: float
+    source_format: str = "bvh"
+    asf: dict | None = None
+
+    def __post_init__(self):
+        parents = np.asarray(self.parents, np.int64)
+        object.__setattr__(self, "parents", parents)
+        object.__setattr__(self, "offsets", np.asarray(self.offsets, np.float64).reshape(-1, 3))
+        object.__setattr__(self, "end_sites", np.asarray(self.end_sites, np.float64).reshape(-1, 3))
+        object.__setattr__(self, "end_site_parents", np.asarray(self.end_site_parents, np.int64).reshape(-1))
+        n = len(self.names)
+        if n == 0:
+            raise InvalidMotionError("a skeleton needs at least one joint")
+        if parents.shape != (n,) or self.offsets.shape != (n, 3) or len(self.channels) != n:
+            raise InvalidMotionError("names, parents, offsets and channels must have one entry per joint")
+        if parents[0] != -1 or np.any(parents[1:] < 0) or np.any(parents[1:] >= np.arange(1, n)):
+            raise InvalidMotionError("parents must list the root (-1) first and every parent before its child")
+        if len(self.end_site_parents) != len(self.end_sites):
+            raise InvalidMotionError("end_sites and end_site_parents must have the same length")
+
+    @property
+    def num_joints(self) -> int:
+        return len(self.names)
+
+    @property
+    def num_points(self) -> int:
+        """Joints plus End Sites: the ``M`` points whose global positions the metrics use."""
+        return len(self.names) + len(self.end_sites)
+
+    @property
+    def num_channels(self) -> int:
+        """Channels of the source file (BVH CHANNELS summed; ASF: 6 root + the dofs)."""
+        return sum(len(c) for c in self.channels)
+
+    @property
+    def point_names(self) -> tuple[str, ...]:
+        """Names of the ``M`` points: joints, then ``"<parent>_end"`` per End Site."""
+        counts: dict[int, int] = {}
+        names = list(self.names)
+        for p in self.end_site_parents:
+            counts[p] = counts.get(p, 0) + 1
+            suffix = "_end" if counts[p] == 1 else f"_end{counts[p]}"
+            names.append(self.names[p] + suffix)
+        return tuple(names)
+
+    @property
+    def point_parents(self) -> np.ndarray:
+        """``(M,)`` parent of every point (joints, then End Sites)."""
+        return np.concatenate([self.parents, self.end_site_parents])
+
+    @property
+    def point_offsets(self) -> np.ndarray:
+        """``(M, 3)`` rest offsets of every point from its parent."""
+        return np.concatenate([self.offsets, self.end_sites], axis=0)
+
+    def index(self, name: str) -> int:
+        """Index of a joint by name (``KeyError`` names the joints there are)."""
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise KeyError(f"no joint {name!r}; joints are: {', '.join(self.names)}") from None
+
+    def has_position_channels(self) -> np.ndarray:
+        """``(J,)`` bool: joints whose channels include positions."""
+        return np.array([any(c in POSITION_CHANNELS for c in ch) for ch in self.channels])
+
+    def rest_positions(self) -> np.ndarray:
+        """``(M, 3)`` global positions of all points with every rotation the identity."""
+        offsets = self.point_offsets
+        parents = self.point_parents
+        pos = np.zeros_like(offsets)
+        for i in range(len(offsets)):
+            pos[i] = offsets[i] if parents[i] < 0 else pos[parents[i]] + offsets[i]
+        return pos
+
+    def height(self) -> float:
+        """Extent of the rest pose along its longest axis, in file units (a standing height).
+
+        The root itself is left out: some files put it on the floor, far from the body.
+        """
+        rest = self.rest_positions()
+        if len(rest) > 1:
+            rest = rest[1:]
+        return float(np.max(rest.max(0) - rest.min(0)))
+
+    def same_hierarchy(self, other: "Skeleton") -> bool:
+        """Same names, parents, channel layouts and End Sites (offsets may differ)."""
+        return (
+            self.names == other.names
+            and np.array_equal(self.parents, other.parents)
+            and self.channels == other.channels
+            and np.array_equal(self.end_site_parents, other.end_site_parents)
+        )
+
+    def replace(self, **changes) -> "Skeleton":
+        return dataclasses.replace(self, **changes)
+
+
+def detect_cm_per_unit(height_units: float) -> float:
+    """Centimetres per file unit, guessed from a standing height in file units.
+
+    A human is about 1.5-2 m tall (DESIGN.md §2): heights of 20-45 units are read as CMU's unit
+    (5.64 cm), 1.2-2.5 as metres, 45-120 as inches, 120-250 as centimetres, 1200-2500 as
+    millimetres. Anything else falls back to CMU's unit; pass ``cm_per_unit`` to say otherwise.
+    """
+    h = float(height_units)
+    for low, high, cm in ((1.2, 2.5, 100.0), (20.0, 45.0, CM_PER_UNIT_CMU), (45.0, 120.0, 2.54),
+                          (120.0, 250.0, 1.0), (1200.0, 2500.0, 0.1)):
+        if low <= h < high:
+            return cm
+    return CM_PER_UNIT_CMU
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Motion:
+    """A clip: a skeleton and its animation.
+
+    Attributes:
+        skeleton: the hierarchy.
+        frame_time: seconds per frame.
+        root_positions: ``(T, 3)`` root position per frame, file units.
+        rotations: ``(T, J, 4)`` local joint rotations, unit quaternions ``(w, x, y, z)``.
+        joint_translations: ``(T, J, 3)`` local translation of every joint per frame, only when the
+            file animates positions of joints other than the root (else ``None``: the offsets hold).
+    """
+
+    skeleton: Skeleton
+    frame_time: float
+    root_positions: np.ndarray
+    rotations: np.ndarray
+    joint_translations: np.ndarray | None = None
+
+    def __post_init__(self):
+        root = np.asarray(self.root_positions, np.float64)
+        rot = np.asarray(self.rotations, np.float64)
+        object.__setattr__(self, "root_positions", root)
+        object.__setattr__(self, "rotations", rot)
+        j = self.skeleton.num_joints
+        if rot.ndim != 3 or rot.shape[1:] != (j, 4):
+            raise InvalidMotionError(f"rotations must be (T, {j}, 4), got {rot.shape}")
+        if root.shape != (rot.shape[0], 3):
+            raise InvalidMotionError(f"root_positions must be ({rot.shape[0]}, 3), got {root.shape}")
+        if rot.shape[0] == 0:
+            raise InvalidMotionError("a motion needs at least one frame")
+        if not (np.isfinite(rot).all() and np.isfinite(root).all()):
+            raise InvalidMotionError("motion contains NaN or infinite values")
+        if not (np.isfinite(self.frame_time) and self.frame_time > 0):
+            raise InvalidMotionError(f"frame_time must be positive, got {self.frame_time}")
+        if self.joint_translations is not None:
+            tr = np.asarray(self.joint_translations, np.float64)
+            if tr.shape != (rot.shape[0], j, 3):
+                raise InvalidMotionError(f"joint_translations must be ({rot.shape[0]}, {j}, 3), got {tr.shape}")
+            if not np.isfinite(tr).all():
+                raise InvalidMotionError("joint_translations contain NaN or infinite values")
+            object.__setattr__(self, "joint_translations", tr)
+
+    @property
+    def num_frames(self) -> int:
+        return self.rotations.shape[0]
+
+    @property
+    def frame_rate(self) -> float:
+        return 1.0 / self.frame_time
+
+    @property
+    def duration(self) -> float:
+        return self.num_frames * self.frame_time
+
+    def local_translations(self) -> np.ndarray:
+        """``(T, J, 3)`` local translation of each joint: offsets, root positions, animated positions."""
+        if self.joint_translations is not None:
+            tr = self.joint_translations.copy()
+        else:
+            tr = np.broadcast_to(self.skeleton.offsets, (self.num_frames, *self.skeleton.offsets.shape)).copy()
+        tr[:, 0] = self.root_positions
+        return tr
+
+    def slice(self, start: int, stop: int | None = None) -> "Motion":
+        """Frames ``start:stop`` as a new motion."""
+        s = slice(start, stop)
+        tr = None if self.joint_translations is None else self.joint_translations[s]
+        return Motion(self.skeleton, self.frame_time, self.root_positions[s], self.rotations[s], tr)
+
+    def replace(self, **changes) -> "Motion":
+        return dataclasses.replace(self, **changes)
