@@ -204,8 +204,10 @@ def parse_bvh(text: str, path: str | os.PathLike | None = None, cm_per_unit: flo
 
     num_channels = sum(len(c) for c in channels)
     values = np.empty((num_frames, num_channels))
+    frame_lines = np.empty(num_frames, np.int64)
     for frame in range(num_frames):
         lineno, tokens = next_line()
+        frame_lines[frame] = lineno or 0
         if tokens is None:
             raise MotionFormatError(
                 path, len(lines), f"MOTION block truncated: Frames says {num_frames}, found {frame}"
@@ -221,7 +223,7 @@ def parse_bvh(text: str, path: str | os.PathLike | None = None, cm_per_unit: flo
             raise MotionFormatError(path, lineno, f"frame {frame}: {bad!r} is not a number") from None
     if not np.isfinite(values).all():
         bad_frame = int(np.nonzero(~np.isfinite(values).all(axis=1))[0][0])
-        raise MotionFormatError(path, None, f"frame {bad_frame} holds a NaN or infinite value")
+        raise MotionFormatError(path, int(frame_lines[bad_frame]), f"frame {bad_frame} holds a NaN or infinite value")
     lineno, tokens = next_line()
     if tokens is not None:
         raise MotionFormatError(path, lineno, f"more frame lines than Frames: {num_frames} says")
