@@ -138,7 +138,10 @@ def test_fk_vmap_jit_and_grad(load_data):
     batched = jax.jit(lambda r, q: kin.positions(r, q))(root, rot)
     per_frame = jax.vmap(kin.positions)(root, rot)
     np.testing.assert_allclose(np.asarray(batched), np.asarray(per_frame), atol=1e-5)
-    assert len(kin.level_joints) == 9  # CMU's 31-joint tree has 9 levels
+    depth = [0]
+    for p in m.skeleton.parents[1:]:
+        depth.append(depth[p] + 1)
+    assert len(kin.level_joints) == max(depth) + 1 < m.skeleton.num_joints  # one step per level
 
     def loss(rotvecs):
         return jnp.sum(kin.positions(root[0], quat.exp(rotvecs)) ** 2)
