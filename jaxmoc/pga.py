@@ -1,0 +1,206 @@
+"""Principal Geodesic Analysis of inner-joint rotations (DESIGN.md §3): the pose model.
+
+A pose of the ``n`` inner joints (every joint but the root) is a point of SO(3)^n. The model is the
+intrinsic mean ``mu`` and ``k`` principal geodesics ``v_j`` (orthonormal in R^{3n}, leading
+eigenvectors of the second moment of the tangent vectors ``log(mu^-1 q)`` at the mean), and a pose
+is rebuilt from ``k`` coordinates ``t`` as
+
+* ``"product"`` (the paper's form): ``p(t) = mu . exp(t_1 v_1) . exp(t_2 v_2) ... exp(t_k v_k)``;
+* ``"sum"``: ``p(t) = mu . exp(sum_j t_j v_j)``, cheaper, equal to first order in ``t``.
+
+Everything here is a pure function of arrays: jit-, vmap- and grad-able in the mean, the
+geodesics and ``t``.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import quaternions as quat
+from .errors import InvalidMotionError
+from .skeleton import Motion
+
+__all__ = ["PoseModel", "intrinsic_mean", "tangent_vectors", "fit_pga"]
+
+Form = Literal["product", "sum"]
+
+
+@jax.jit
+def intrinsic_mean(rotations: jax.Array, tolerance: float = 1e-6, max_iterations: int = 50) -> jax.Array:
+    """Karcher mean per joint of ``(T, n, 4)`` rotations -> ``(n, 4)``.
+
+    Starts from the sign-aligned chordal mean and iterates ``mu <- mu exp(mean_t log(mu^-1 q_t))``
+    until the largest step is below ``tolerance`` radians or ``max_iterations`` is reached. Sign
+    flips (``q`` vs ``-q``) in the input do not matter: ``log`` takes the ``w >= 0`` hemisphere.
+    """
+    aligned = jnp.where(jnp.sum(rotations * rotations[:1], -1, keepdims=True) < 0, -rotations, rotations)
+    mu0 = quat.normalize(jnp.sum(aligned, axis=0))
+
+    def step(state):
+        mu, _, i = state
+        delta = jnp.mean(quat.log(quat.multiply(quat.conjugate(mu), rotations)), axis=0)
+        return quat.normalize(quat.multiply(mu, quat.exp(delta))), jnp.max(jnp.abs(delta)), i + 1
+
+    def keep_going(state):
+        _, size, i = state
+        return (size > tolerance) & (i < max_iterations)
+
+    mu, _, _ = jax.lax.while_loop(keep_going, step, (mu0, jnp.asarray(jnp.inf, rotations.dtype), 0))
+    return mu
+
+
+def tangent_vectors(mean: jax.Array, rotations: jax.Array) -> jax.Array:
+    """``log(mu_i^-1 q_i)`` per joint: ``(n, 4), (..., n, 4) -> (..., n, 3)``."""
+    return quat.log(quat.multiply(quat.conjugate(mean), rotations))
+
+
+@jax.jit
+def fit_pga(rotations: jax.Array):
+    """Mean ``(n, 4)``, eigenvectors ``(3n, n, 3)`` (descending) and eigenvalues ``(3n,)`` of PGA."""
+    mean = intrinsic_mean(rotations)
+    u = tangent_vectors(mean, rotations).reshape(rotations.shape[0], -1)
+    # Second moment about zero, not the covariance: the mean is already the origin of the tangent space.
+    moment = u.T @ u / u.shape[0]
+    values, vectors = jnp.linalg.eigh(moment)
+    values, vectors = values[::-1], vectors[:, ::-1]
+    return mean, vectors.T.reshape(-1, rotations.shape[1], 3), jnp.maximum(values, 0.0)
+
+
+class PoseModel(eqx.Module):
+    """PGA pose model of a skeleton's inner joints.
+
+    Attributes:
+        mean: ``(n, 4)`` intrinsic mean rotation of each inner joint.
+        geodesics: ``(k, n, 3)`` principal geodesic directions, orthonormal as ``(k, 3n)``.
+        variances: ``(k,)`` second moment of the data along each geodesic (rad^2).
+        total_variance: sum of all ``3n`` eigenvalues (for explained variance).
+        joints: skeleton indices of the ``n`` inner joints (static).
+        form: ``"product"`` or ``"sum"`` (static), the map from coordinates to poses.
+    """
+
+    mean: jax.Array
+    geodesics: jax.Array
+    variances: jax.Array
+    total_variance: jax.Array
+    joints: tuple[int, ...] = eqx.field(static=True)
+    form: str = eqx.field(static=True, default="sum")
+
+    @classmethod
+    def fit(
+        cls,
+        motion: Motion | jax.Array,
+        k: int | None = None,
+        variance: float | None = None,
+        form: Form = "sum",
+    ) -> "PoseModel":
+        """Fit the model to a clip.
+
+        Args:
+            motion: a :class:`Motion` (the root is left out) or ``(T, n, 4)`` inner-joint rotations.
+            k: number of geodesics. Clamped to ``3n``; geodesics past the data's rank have zero variance.
+            variance: alternatively, the smallest ``k`` whose explained-variance fraction reaches this.
+            form: ``"sum"`` or ``"product"``, see the module docstring.
+
+        With neither ``k`` nor ``variance``, all ``3n`` geodesics are kept (lossless up to float error).
+        """
+        if form not in ("product", "sum"):
+            raise ValueError(f"form must be 'product' or 'sum', got {form!r}")
+        if isinstance(motion, Motion):
+            rotations = motion.rotations[:, 1:]
+            joints = tuple(range(1, motion.skeleton.num_joints))
+        else:
+            rotations = np.asarray(motion)
+            joints = tuple(range(1, rotations.shape[1] + 1))
+        if rotations.ndim != 3 or rotations.shape[-1] != 4 or rotations.shape[0] == 0 or rotations.shape[1] == 0:
+            raise InvalidMotionError(f"expected (T >= 1, n >= 1, 4) rotations, got {rotations.shape}")
+        if not np.all(np.isfinite(rotations)):
+            raise InvalidMotionError("rotations contain NaN or infinite values; clean the clip before fitting")
+        mean, vectors, values = fit_pga(jnp.asarray(quat.normalize(rotations), jnp.float32))
+        full = values.shape[0]
+        if variance is not None:
+            if not 0.0 < variance <= 1.0:
+                raise ValueError(f"variance must be in (0, 1], got {variance}")
+            fraction = np.asarray(_explained(values))
+            k = int(np.searchsorted(fraction, variance - 1e-7) + 1)
+        k = full if k is None else max(1, min(int(k), full))
+        return cls(mean, vectors[:k], values[:k], jnp.sum(values), joints, form)
+
+    @property
+    def k(self) -> int:
+        return self.geodesics.shape[0]
+
+    @property
+    def num_joints(self) -> int:
+        return self.mean.shape[0]
+
+    def explained_variance(self) -> jax.Array:
+        """``(k,)`` cumulative fraction of the total variance kept by the first 1..k geodesics."""
+        return _explained(self.variances, self.total_variance)
+
+    def tangent(self, rotations: jax.Array) -> jax.Array:
+        """``(..., n, 4)`` inner-joint rotations to flattened tangent vectors ``(..., 3n)``."""
+        u = tangent_vectors(self.mean, rotations)
+        return u.reshape(*u.shape[:-2], -1)
+
+    def encode(self, rotations: jax.Array, refine_steps: int = 0) -> jax.Array:
+        """Geodesic coordinates ``(..., k)`` of ``(..., n, 4)`` poses by tangent projection.
+
+        Exact (to float precision) for the ``"sum"`` form when the pose lies on the model's span.
+        For the ``"product"`` form the projection is the first-order inverse, off by ``O(|t|^2)``;
+        ``refine_steps`` fixed-point steps ``t <- t + V (u(q) - u(p(t)))`` (``u`` the tangent at the
+        mean, ``V`` the geodesics) bring ``p(t)`` to the tangent projection of ``q``.
+        """
+        basis = self.geodesics.reshape(self.k, -1)
+        target = self.tangent(rotations)
+        t = target @ basis.T
+
+        def refine(t, _):
+            return t + (target - self.tangent(self.decode(t))) @ basis.T, None
+
+        if refine_steps:
+            t, _ = jax.lax.scan(refine, t, None, length=refine_steps)
+        return t
+
+    def decode(self, t: jax.Array) -> jax.Array:
+        """Poses ``(..., n, 4)`` from coordinates ``(..., k)`` in the model's form."""
+        return jnp.vectorize(self._decode_one, signature="(k)->(n,q)")(t)
+
+    def _decode_one(self, t: jax.Array) -> jax.Array:
+        if self.form == "sum":
+            return quat.multiply(self.mean, quat.exp(jnp.tensordot(t, self.geodesics, axes=1)))
+
+        # A scan, not a Python loop: unrolled products of k exponentials blow up XLA (DESIGN.md §5).
+        def apply(q, step):
+            return quat.multiply(q, quat.exp(step)), None
+
+        q, _ = jax.lax.scan(apply, self.mean, t[:, None, None] * self.geodesics)
+        return q
+
+    def full_rotations(self, t: jax.Array, root_rotation: jax.Array) -> jax.Array:
+        """``(..., J, 4)`` all joint rotations: the root's, then the decoded inner joints."""
+        return jnp.concatenate([root_rotation[..., None, :], self.decode(t)], axis=-2)
+
+    def project(self, rotations: jax.Array, refine_steps: int = 0) -> jax.Array:
+        """``decode(encode(rotations, refine_steps))``: the model's pose nearest in the tangent space."""
+        return self.decode(self.encode(rotations, refine_steps))
+
+    def truncate(self, k: int) -> "PoseModel":
+        """The same model with only its first ``k`` geodesics."""
+        k = max(1, min(int(k), self.k))
+        return PoseModel(self.mean, self.geodesics[:k], self.variances[:k], self.total_variance, self.joints, self.form)
+
+    def with_form(self, form: Form) -> "PoseModel":
+        return PoseModel(self.mean, self.geodesics, self.variances, self.total_variance, self.joints, form)
+
+
+def _explained(values, total=None):
+    total = jnp.sum(values) if total is None else total
+    cumulative = jnp.cumsum(values)
+    # Below ~1e-10 rad^2 the "variance" is float noise about the mean: nothing moves, all is explained.
+    moving = total > 1e-10
+    return jnp.where(moving, cumulative / jnp.where(moving, total, 1.0), 1.0)
