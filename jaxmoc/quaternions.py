@@ -232,7 +232,7 @@ def make_continuous(q: jax.Array, axis: int = 0) -> jax.Array:
     xp = _xp(q)
     q = xp.moveaxis(q, axis, 0)
     dots = xp.sum(q[1:] * q[:-1], axis=-1, keepdims=True)
-    flips = xp.concatenate([xp.ones_like(dots[:1]), xp.where(dots < 0, -1.0, 1.0)], axis=0)
+    flips = xp.concatenate([xp.ones((1,) + dots.shape[1:], q.dtype), xp.where(dots < 0, -1.0, 1.0)], axis=0)
     return xp.moveaxis(q * xp.cumprod(flips, axis=0), 0, axis)
 
 

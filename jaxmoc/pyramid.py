@@ -1,0 +1,248 @@
+"""Interpolatory multiscale pyramids for curves in R^d and on the unit quaternions.
+
+After Rahman et al. 2005 (DESIGN.md §3). Level ``l`` of a curve ``x_0 .. x_{N-1}`` keeps every
+``2^l``-th sample. Going one level finer, every new (odd) sample is *predicted* from the coarser
+samples by 4-point Deslauriers-Dubuc interpolation (weights -1/16, 9/16, 9/16, -1/16), done in the
+tangent space at the coarse sample to its left: ``Exp_b(sum_m w_m Log_b(c_m))``. The *detail* is the
+correction, a tangent vector at the prediction (``x - pred`` in R^d, ``log(pred^-1 x)`` on quaternions).
+Near the ends the prediction drops to quadratic, linear or constant, so any length ``N >= 1`` works
+and a full pyramid reconstructs exactly.
+
+Analysis runs from coarse to fine and predicts from the *reconstructed* coarser samples, so when
+details are quantized (or levels dropped) the error of every sample is that of its own detail and
+does not pile up across levels.
+
+All functions take one track ``(N, D)``; ``jax.vmap`` runs many tracks at once. Shapes depend only
+on ``N`` and the number of levels, so they are static under ``jit``. Without quantization the
+transform is differentiable in the samples; rounding has zero gradient. Given NumPy arrays, the
+same code runs in NumPy (no compilation: the encoder's analysis of one clip, and tests over every
+length, use that).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import Literal
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import quaternions as quat
+from .errors import InvalidMotionError
+
+__all__ = ["Pyramid", "analyze", "synthesize", "max_levels", "level_sizes", "drop_finest", "from_codes", "Space"]
+
+Space = Literal["euclidean", "quaternion"]
+
+
+def max_levels(length: int) -> int:
+    """The most levels a curve of ``length`` samples has (the coarsest level then has 1 sample)."""
+    if length < 1:
+        raise InvalidMotionError("a curve needs at least one sample")
+    return int(math.ceil(math.log2(length))) if length > 1 else 0
+
+
+def level_sizes(length: int, levels: int) -> list[int]:
+    """Samples at levels ``0 .. levels`` (finest first): ``N, ceil(N/2), ...``."""
+    if not 0 <= levels <= max_levels(length):
+        raise ValueError(f"levels must be in 0..{max_levels(length)} for {length} samples, got {levels}")
+    sizes = [length]
+    for _ in range(levels):
+        sizes.append((sizes[-1] + 1) // 2)
+    return sizes
+
+
+@functools.lru_cache(maxsize=None)
+def _stencil(coarse: int, odd: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices ``(odd, 4)`` into the coarse samples and weights ``(odd, 4)`` predicting each odd sample.
+
+    Odd sample ``m`` lies between coarse samples ``m`` and ``m + 1``. Cubic (4-point) inside,
+    quadratic next to an end, linear when only 2 coarse samples exist, linear extrapolation past
+    the last coarse sample (even ``N``), constant when only one sample exists.
+    """
+    idx = np.zeros((odd, 4), np.int32)
+    w = np.zeros((odd, 4), np.float64)
+    for m in range(odd):
+        if m - 1 >= 0 and m + 2 < coarse:
+            idx[m], w[m] = [m - 1, m, m + 1, m + 2], [-1 / 16, 9 / 16, 9 / 16, -1 / 16]
+        elif m + 1 < coarse and coarse >= 3:
+            if m == 0:
+                idx[m, :3], w[m, :3] = [0, 1, 2], [3 / 8, 6 / 8, -1 / 8]
+            else:
+                idx[m, :3], w[m, :3] = [m - 1, m, m + 1], [-1 / 8, 6 / 8, 3 / 8]
+        elif m + 1 < coarse:
+            idx[m, :2], w[m, :2] = [m, m + 1], [0.5, 0.5]
+        elif m - 1 >= 0:
+            idx[m, :2], w[m, :2] = [m - 1, m], [-0.5, 1.5]
+        else:
+            idx[m, 0], w[m, 0] = m, 1.0
+    return idx, w
+
+
+def _log_at(space, base, x):
+    return x - base if space == "euclidean" else quat.log(quat.multiply(quat.conjugate(base), x))
+
+
+def _exp_at(space, base, v):
+    return base + v if space == "euclidean" else quat.normalize(quat.multiply(base, quat.exp(v)))
+
+
+def _predict(space: str, coarse: jax.Array, odd: int) -> jax.Array:
+    """Predicted odd samples ``(odd, D)`` from ``(K, D)`` coarse samples."""
+    xp = quat._xp(coarse)
+    idx, w = _stencil(coarse.shape[0], odd)
+    base = coarse[: odd] if odd <= coarse.shape[0] else coarse[np.minimum(np.arange(odd), coarse.shape[0] - 1)]
+    neighbours = coarse[idx]  # (odd, 4, D)
+    tangent = _log_at(space, base[:, None], neighbours)
+    return _exp_at(space, base, xp.einsum("om,omd->od", xp.asarray(w, dtype=coarse.dtype), tangent))
+
+
+def _interleave(coarse: jax.Array, odd: jax.Array, length: int) -> jax.Array:
+    xp = quat._xp(coarse, odd)
+    k = odd.shape[0]
+    pairs = xp.stack([coarse[:k], odd], axis=1).reshape(2 * k, -1)
+    return xp.concatenate([pairs, coarse[k:]], axis=0)[:length]
+
+
+def _quantize(x, step):
+    xp = quat._xp(x)
+    codes = xp.round(x / step)
+    return codes.astype(xp.int32), codes * step
+
+
+class Pyramid(eqx.Module):
+    """A curve as coarsest samples plus details, coarsest level first.
+
+    Attributes:
+        coarse: ``(n_L, D)`` samples of the coarsest level (points: positions or quaternions).
+        details: per level from coarsest to finest, ``(n_odd, d)`` tangent vectors (``d = D`` in R^d,
+            3 on quaternions); a dropped level holds zeros.
+        length: ``N``, samples of the finest level (static).
+        space: ``"euclidean"`` or ``"quaternion"`` (static).
+    """
+
+    coarse: jax.Array
+    details: tuple[jax.Array, ...]
+    length: int = eqx.field(static=True)
+    space: str = eqx.field(static=True)
+
+    @property
+    def levels(self) -> int:
+        return len(self.details)
+
+
+def analyze(
+    x: jax.Array,
+    levels: int | None = None,
+    space: Space = "euclidean",
+    *,
+    drop: int = 0,
+    coarse_step: float | None = None,
+    detail_step: float | None = None,
+):
+    """Pyramid of one track ``(N, D)``; returns ``(pyramid, codes)``.
+
+    Args:
+        x: samples; unit quaternions ``(N, 4)`` when ``space="quaternion"`` (they are normalised and
+            made sign-continuous first; a non-unit input is normalised, a zero one gives NaN).
+        levels: number of detail levels, ``0 .. max_levels(N)`` (default: all).
+        drop: the finest ``drop`` levels get no details (zeros): the paper's compression.
+        coarse_step: quantization step of the coarsest samples (file units; radians of the
+            rotation vector ``log q`` for quaternions), or ``None`` for none.
+        detail_step: quantization step of the details, or ``None``.
+
+    Returns:
+        The (dequantized) pyramid, and when a step is given, the integer codes as
+        ``(coarse_codes, detail_codes)`` (``None`` entries where that part is not quantized).
+    """
+    n = x.shape[0]
+    levels = max_levels(n) if levels is None else levels
+    sizes = level_sizes(n, levels)
+    if not 0 <= drop <= levels:
+        raise ValueError(f"drop must be in 0..{levels}, got {drop}")
+    if space == "quaternion":
+        x = quat.make_continuous(quat.normalize(x), axis=0)
+    elif space != "euclidean":
+        raise ValueError(f"space must be 'euclidean' or 'quaternion', got {space!r}")
+    coarse_true = x[:: 2**levels]
+    coarse_codes = None
+    if coarse_step is None:
+        coarse = coarse_true
+    elif space == "euclidean":
+        coarse_codes, coarse = _quantize(coarse_true, coarse_step)
+    else:
+        coarse_codes, rotvec = _quantize(quat.log(coarse_true), coarse_step)
+        coarse = quat.exp(rotvec)
+    current = coarse
+    details, detail_codes = [], []
+    for level in range(levels - 1, -1, -1):
+        fine = x[:: 2**level]
+        odd_true = fine[1::2]
+        pred = _predict(space, current, odd_true.shape[0])
+        if level < drop:
+            d = quat._xp(x).zeros((odd_true.shape[0], 3 if space == "quaternion" else x.shape[1]), x.dtype)
+            codes = None
+        else:
+            d = _log_at(space, pred, odd_true)
+            codes = None
+            if detail_step is not None:
+                codes, d = _quantize(d, detail_step)
+        details.append(d)
+        detail_codes.append(codes)
+        current = _interleave(current, _exp_at(space, pred, d), sizes[level])
+    pyramid = Pyramid(coarse, tuple(details), n, space)
+    quantized = coarse_step is not None or detail_step is not None
+    return pyramid, ((coarse_codes, tuple(detail_codes)) if quantized else None)
+
+
+def synthesize(pyramid: Pyramid) -> jax.Array:
+    """Rebuild the ``(N, D)`` track from its pyramid (exact inverse of a lossless :func:`analyze`)."""
+    sizes = level_sizes(pyramid.length, pyramid.levels)
+    current = pyramid.coarse
+    for i, d in enumerate(pyramid.details):
+        level = pyramid.levels - 1 - i
+        pred = _predict(pyramid.space, current, d.shape[0])
+        current = _interleave(current, _exp_at(pyramid.space, pred, d), sizes[level])
+    return current
+
+
+def drop_finest(pyramid: Pyramid, count: int) -> Pyramid:
+    """The pyramid with the details of its finest ``count`` levels set to zero."""
+    keep = pyramid.levels - count
+    details = tuple(d if i < keep else d * 0 for i, d in enumerate(pyramid.details))
+    return Pyramid(pyramid.coarse, details, pyramid.length, pyramid.space)
+
+
+def from_codes(
+    coarse: jax.Array,
+    detail_codes: tuple[jax.Array | None, ...],
+    length: int,
+    space: Space,
+    coarse_step: float | None,
+    detail_step: float | None,
+    dimension: int = 3,
+) -> Pyramid:
+    """Rebuild a pyramid from stored codes (the decoder's side of :func:`analyze`).
+
+    ``coarse`` holds integer codes when ``coarse_step`` is given (rotation vectors for quaternions),
+    else the samples themselves. ``detail_codes`` lists levels coarsest first; ``None`` marks a
+    dropped level. ``dimension`` is the tangent dimension of a dropped level's zeros.
+    """
+    levels = len(detail_codes)
+    sizes = level_sizes(length, levels)
+    if coarse_step is not None:
+        coarse = jnp.asarray(coarse, jnp.float32) * coarse_step
+        if space == "quaternion":
+            coarse = quat.exp(coarse)
+    details = []
+    for i, codes in enumerate(detail_codes):
+        odd = sizes[levels - 1 - i] - sizes[levels - i]
+        if codes is None:
+            details.append(jnp.zeros((odd, dimension), jnp.float32))
+        else:
+            c = jnp.asarray(codes, jnp.float32)
+            details.append(c * detail_step if detail_step is not None else c)
+    return Pyramid(jnp.asarray(coarse, jnp.float32), tuple(details), length, space)

@@ -1,0 +1,147 @@
+"""Multiscale pyramids: exact reconstruction, polynomial reproduction, lossy controls, real tracks."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxmoc
+from jaxmoc import quaternions as quat
+from jaxmoc.errors import InvalidMotionError
+from jaxmoc.pyramid import analyze, drop_finest, from_codes, level_sizes, max_levels, synthesize
+
+RNG = np.random.default_rng(3)
+JIT_LENGTHS = [1, 2, 3, 4, 5, 17, 64, 65, 300]
+
+
+def random_quaternion_walk(n, step=0.4, xp=jnp):
+    q = quat.exp(np.cumsum(RNG.normal(size=(n, 3)) * step, 0))
+    q = q * RNG.choice([-1.0, 1.0], (n, 1))  # sign flips everywhere
+    return jnp.asarray(q, jnp.float32) if xp is jnp else q
+
+
+def test_perfect_reconstruction_every_length_numpy():
+    """The same code in NumPy float64 (no compile per length): every length 1..300."""
+    for n in range(1, 301):
+        x = RNG.normal(size=(n, 3)) * 10
+        np.testing.assert_allclose(synthesize(analyze(x)[0]), x, atol=1e-9, err_msg=str(n))
+        q = random_quaternion_walk(n, xp=np)
+        assert np.max(quat.geodesic_distance(synthesize(analyze(q, space="quaternion")[0]), q)) < 1e-9, n
+
+
+@pytest.fixture(scope="module")
+def jitted():
+    @jax.jit
+    def round_trip(x):
+        return synthesize(analyze(x)[0])
+
+    @jax.jit
+    def round_trip_q(q):
+        return synthesize(analyze(q, space="quaternion")[0])
+
+    return round_trip, round_trip_q
+
+
+@pytest.mark.parametrize("n", JIT_LENGTHS)
+def test_perfect_reconstruction_jitted_float32(n, jitted):
+    round_trip, round_trip_q = jitted
+    x = jnp.asarray(RNG.normal(size=(n, 3)) * 10, jnp.float32)
+    assert float(jnp.max(jnp.abs(round_trip(x) - x))) < 1e-5
+    q = random_quaternion_walk(n)
+    assert float(jnp.max(quat.geodesic_distance(round_trip_q(q), q))) < 1e-5
+
+
+def test_every_level_count_reconstructs():
+    x = jnp.asarray(RNG.normal(size=(45, 2)), jnp.float32)
+    for levels in range(max_levels(45) + 1):
+        p, codes = analyze(x, levels)
+        assert codes is None and p.levels == levels and p.coarse.shape[0] == level_sizes(45, levels)[-1]
+        np.testing.assert_allclose(np.asarray(synthesize(p)), np.asarray(x), atol=1e-5)
+
+
+def test_cubic_curve_has_zero_details_away_from_the_ends():
+    t = np.linspace(-1, 2, 257)
+    curve = np.stack([t**3 - t, 0.5 * t**2, 2 - t**3], 1)
+    p, _ = analyze(curve, 6)
+    for d in p.details:
+        if d.shape[0] > 4:
+            assert float(np.max(np.abs(d[1:-2]))) < 1e-9  # first and last two use lower order
+    assert float(np.max(np.abs(p.details[-1]))) > 1e-7  # not vacuous: the ends do have details
+
+
+def test_constant_speed_rotation_has_zero_details_away_from_the_ends():
+    axis = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
+    start = quat.exp(np.array([0.3, 0.1, -0.2]))
+    q = quat.multiply(start, quat.exp(np.linspace(0, 9, 200)[:, None] * axis))
+    p, _ = analyze(q, 5, "quaternion")
+    for d in p.details:
+        if d.shape[0] > 4:
+            assert float(np.max(np.abs(d[1:-2]))) < 1e-9
+
+
+def test_dropping_more_levels_never_helps_a_smooth_curve():
+    t = np.linspace(0, 4 * np.pi, 400)
+    curve = np.stack([np.sin(t), np.cos(2 * t), np.sin(3 * t + 1)], 1)
+    p, _ = analyze(curve, 7)
+    errors = [float(np.max(np.abs(synthesize(drop_finest(p, k)) - curve))) for k in range(8)]
+    assert errors[0] < 1e-9
+    assert all(b >= a - 1e-12 for a, b in zip(errors, errors[1:])), errors
+    # analysis with drop= gives the same curve as dropping afterwards (the coarse samples are exact)
+    dropped, _ = analyze(curve, 7, drop=3)
+    np.testing.assert_allclose(np.asarray(synthesize(dropped)), np.asarray(synthesize(drop_finest(p, 3))), atol=1e-5)
+
+
+def test_quantized_pyramid_error_is_bounded_by_the_step_and_codes_rebuild_it():
+    x = np.cumsum(RNG.normal(size=(333, 3)), 0)
+    step = 0.05
+    p, (coarse_codes, detail_codes) = analyze(x, 6, coarse_step=step, detail_step=step)
+    y = synthesize(p)
+    # closed-loop prediction: each sample's error is its own rounding, never accumulated
+    assert float(np.max(np.abs(y - x))) <= step / 2 + 1e-9
+    rebuilt = from_codes(coarse_codes, detail_codes, 333, "euclidean", step, step)
+    np.testing.assert_allclose(np.asarray(synthesize(rebuilt)), np.asarray(y), atol=1e-5)
+    q = quat.make_continuous(random_quaternion_walk(333, 0.05, xp=np))
+    pq, (cq, dq) = analyze(q, 6, "quaternion", coarse_step=1e-3, detail_step=1e-3, drop=1)
+    assert dq[-1] is None and all(c is not None for c in dq[:-1])
+    rebuilt_q = synthesize(from_codes(cq, dq, 333, "quaternion", 1e-3, 1e-3))
+    assert float(jnp.max(quat.geodesic_distance(rebuilt_q, synthesize(pq)))) < 1e-5
+
+
+def test_vmap_over_tracks_and_gradient():
+    tracks = jnp.asarray(RNG.normal(size=(7, 120, 3)), jnp.float32)
+    batched = jax.vmap(lambda x: synthesize(analyze(x, 4, drop=2)[0]))(tracks)
+    single = synthesize(analyze(tracks[3], 4, drop=2)[0])
+    np.testing.assert_allclose(np.asarray(batched[3]), np.asarray(single), atol=1e-6)
+    g = jax.grad(lambda x: jnp.sum(synthesize(analyze(x, 4, drop=2)[0]) ** 2))(tracks[0])
+    assert np.all(np.isfinite(np.asarray(g))) and float(jnp.max(jnp.abs(g))) > 0
+
+
+def test_bad_input():
+    with pytest.raises(InvalidMotionError):
+        analyze(np.zeros((0, 3)))
+    with pytest.raises(ValueError, match="levels"):
+        analyze(np.zeros((8, 3)), 4)
+    with pytest.raises(ValueError, match="space"):
+        analyze(np.zeros((8, 3)), space="sphere")
+    # non-unit quaternions are normalised (documented): same result as the unit ones
+    q = quat.make_continuous(random_quaternion_walk(50, xp=np))
+    a = synthesize(analyze(q * 3.0, space="quaternion")[0])
+    assert float(np.max(quat.geodesic_distance(a, q))) < 1e-9
+    # NaNs propagate to the samples they touch rather than being hidden (the codec refuses NaN input)
+    x = RNG.normal(size=(40, 3))
+    x[10, 0] = np.nan
+    assert bool(np.isnan(synthesize(analyze(x)[0])[10, 0]))
+
+
+def test_real_end_joint_tracks_error_grows_with_dropped_levels(load_data):
+    m = load_data("bvh/131_02_max.bvh")
+    positions = jaxmoc.global_positions(m)
+    feet_hands = np.asarray(positions[:, [m.skeleton.point_names.index(n) for n in ("LeftToe_end", "lhand")]], np.float64)
+    tracks = np.swapaxes(feet_hands, 0, 1)
+    errors = []
+    for drop in range(6):
+        rebuilt = np.stack([synthesize(analyze(x, 6, drop=drop)[0]) for x in tracks])
+        errors.append(float(np.mean(np.linalg.norm(rebuilt - tracks, axis=-1))) * m.skeleton.cm_per_unit)
+    assert errors[0] < 1e-3
+    assert all(b >= a for a, b in zip(errors, errors[1:])), errors
+    assert errors[2] < 1.0 < errors[5]  # 120 fps: two levels cost under a centimetre, five do not
