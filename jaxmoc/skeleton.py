@@ -138,6 +138,69 @@ class Skeleton:
             and np.array_equal(self.end_site_parents, other.end_site_parents)
         )
 
+    def children(self) -> list[list[int]]:
+        """Child points of every point (joints then End Sites), by point index."""
+        kids: list[list[int]] = [[] for _ in range(self.num_points)]
+        for i, p in enumerate(self.point_parents):
+            if p >= 0:
+                kids[p].append(i)
+        return kids
+
+    def default_end_points(self, merge_radius: float = 0.15) -> tuple[int, ...]:
+        """Point indices of the end joints (DESIGN.md §3): the leaves that matter visually.
+
+        Leaves (End Sites, and joints without children) are taken one each, except that leaves
+        of one small subtree (fingers of a hand, eyes of a head: every leaf within
+        ``merge_radius`` skeleton heights of the subtree's top) merge into the joint where their
+        branches meet.
+        """
+        kids = self.children()
+        rest = self.rest_positions()
+        h = self.height()
+        leaves_under: list[list[int]] = [[] for _ in range(self.num_points)]
+        for i in range(self.num_points - 1, -1, -1):
+            leaves_under[i] = [i] if not kids[i] else [l for c in kids[i] for l in leaves_under[c]]
+        chosen: list[int] = []
+
+        def visit(i):
+            leaves = leaves_under[i]
+            spread = max(np.linalg.norm(rest[l] - rest[i]) for l in leaves)
+            if len(leaves) > 1 and spread <= merge_radius * h and i != 0:
+                while len(kids[i]) == 1:  # down to where the branches meet
+                    i = kids[i][0]
+                chosen.append(i)
+                return
+            if not kids[i]:
+                chosen.append(i)
+                return
+            for c in kids[i]:
+                visit(c)
+
+        visit(0)
+        return tuple(sorted(chosen))
+
+    def root_chain(self, animated_translation: np.ndarray | None = None) -> tuple[int, ...]:
+        """Joints whose rotations are stored as trajectories rather than through the pose model.
+
+        The root, and, when the root is a placeholder with a single child that carries the body's
+        own position channels (as in the Bandai Namco files: a static ``joint_Root`` above an
+        animated ``Hips``), the joints down to that child.
+        """
+        chain = [0]
+        if animated_translation is None:
+            return tuple(chain)
+        kids = [[] for _ in range(self.num_joints)]
+        for i, p in enumerate(self.parents[1:], start=1):
+            kids[p].append(i)
+        j = 0
+        path = [0]
+        while len(kids[j]) == 1:
+            j = kids[j][0]
+            path.append(j)
+            if animated_translation[j]:
+                chain = list(path)
+        return tuple(chain)
+
     def replace(self, **changes) -> "Skeleton":
         return dataclasses.replace(self, **changes)
 
