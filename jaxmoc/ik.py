@@ -42,10 +42,12 @@ class IKOptions:
 
     Attributes:
         rtol, atol: Levenberg-Marquardt tolerances (on ``t`` and on residuals in skeleton heights).
-        max_steps: step budget of a cold solve (from ``t = 0``).
+        max_steps: step budget of a cold solve (from ``t = 0``) or of a solve from a given ``t0``.
         prior: ``lambda``, weight of the pull toward the mean pose (0: none).
         stride: coarse-to-fine key-frame spacing; 1 solves every frame from ``t = 0``.
-        refine_steps: step budget of the refinement of all frames after interpolation.
+        refine_steps: step budget of the refinement of all frames after interpolation. When it
+            equals ``key_steps`` both stages share one executable (tracing an optimistix solve
+            costs seconds on every new process, even with the compilation cache).
         chunk: frames per compiled solve (the last chunk is padded).
         jac: ``"fwd"`` or ``"bwd"`` autodiff for the Jacobian (forward measured faster: k < 3E).
         linear_solver: ``"cholesky"`` (normal equations, k x k) or ``"qr"`` (optimistix's default).
@@ -59,7 +61,7 @@ class IKOptions:
     prior: float = 0.0
     stride: int = 8
     refine_steps: int = 3
-    chunk: int = 512
+    chunk: int = 256
     jac: str = "fwd"
     linear_solver: str = "cholesky"
     key_steps: int = 15
@@ -83,13 +85,13 @@ class IKResult(eqx.Module):
     steps: jax.Array
 
 
-def _residual_fn(model: PoseModel, kin: Kinematics, end_points: tuple[int, ...], scale, prior):
+def _residual_fn(model: PoseModel, kin: Kinematics, end_points: tuple[int, ...], fixed_joints, scale, prior):
     points = np.asarray(end_points)
     sigma = jnp.sqrt(jnp.maximum(model.variances, 1e-12))
 
     def residual(t, args):
         root_p, root_q, target, translations = args
-        rotations = model.full_rotations(t, root_q)
+        rotations = model.full_rotations(t, root_q, fixed_joints)
         positions = kin.positions(root_p, rotations, translations)[points]
         r = ((positions - target) / scale).reshape(-1)
         if prior:
@@ -100,18 +102,20 @@ def _residual_fn(model: PoseModel, kin: Kinematics, end_points: tuple[int, ...],
 
 
 @eqx.filter_jit
-def _solve_chunk(model, kin, end_points, scale, options: IKOptions, max_steps, t0, root_p, root_q, targets, translations):
+def _solve_chunk(model, kin, end_points, fixed_joints, scale, options: IKOptions, max_steps, t0, root_p, root_q,
+                 targets, translations):
     """vmapped LM over one chunk: ``(C, k)`` starts -> values, status, steps."""
-    residual = _residual_fn(model, kin, end_points, scale, options.prior)
+    residual = _residual_fn(model, kin, end_points, fixed_joints, scale, options.prior)
     linear = lx.Normal(lx.Cholesky()) if options.linear_solver == "cholesky" else lx.QR()
     solver = optx.LevenbergMarquardt(rtol=options.rtol, atol=options.atol, linear_solver=linear)
-    valid = jnp.all(jnp.isfinite(targets), axis=(-1, -2)) & jnp.all(jnp.isfinite(root_p), -1) & jnp.all(jnp.isfinite(root_q), -1)
+    valid = (jnp.all(jnp.isfinite(targets), axis=(-1, -2)) & jnp.all(jnp.isfinite(root_p), -1)
+             & jnp.all(jnp.isfinite(root_q), axis=(-1, -2)))
 
     def one(t_start, p, q, target, tr, ok):
         # An invalid frame is solved against its own start pose (zero residual) so no NaN spreads.
         safe_p = jnp.where(ok, p, 0.0)
         safe_q = jnp.where(ok, q, jnp.array([1.0, 0.0, 0.0, 0.0], q.dtype))
-        own = kin.positions(safe_p, model.full_rotations(t_start, safe_q), tr)[np.asarray(end_points)]
+        own = kin.positions(safe_p, model.full_rotations(t_start, safe_q, fixed_joints), tr)[np.asarray(end_points)]
         safe_target = jnp.where(ok, target, own)
         sol = optx.least_squares(residual, solver, t_start, args=(safe_p, safe_q, safe_target, tr),
                                  max_steps=max_steps, throw=False, options={"jac": options.jac})
@@ -129,8 +133,8 @@ def _solve_chunk(model, kin, end_points, scale, options: IKOptions, max_steps, t
 
 
 @eqx.filter_jit
-def _finish(model, kin, end_points, t, root_p, root_q, targets, translations):
-    rotations = model.full_rotations(t, root_q)
+def _finish(model, kin, end_points, fixed_joints, t, root_p, root_q, targets, translations):
+    rotations = model.full_rotations(t, root_q, fixed_joints)
     positions = kin.positions(root_p, rotations, translations)[..., np.asarray(end_points), :]
     rms = jnp.sqrt(jnp.mean(jnp.sum((positions - targets) ** 2, -1), -1))
     return rotations, rms
@@ -171,6 +175,7 @@ def solve_ik(
     targets: jax.Array,
     *,
     height: float,
+    fixed_joints: tuple[int, ...] = (0,),
     options: IKOptions = IKOptions(),
     t0: jax.Array | None = None,
     translations: jax.Array | None = None,
@@ -181,7 +186,9 @@ def solve_ik(
         model: the pose model (``k`` geodesics over the skeleton's inner joints).
         kinematics: the skeleton's FK structure.
         end_points: indices of the end points among the ``M`` points (joints, then End Sites).
-        root_positions: ``(T, 3)``; root_rotations: ``(T, 4)``; targets: ``(T, E, 3)`` file units.
+        root_positions: ``(T, 3)``; targets: ``(T, E, 3)`` file units.
+        root_rotations: ``(T, 4)`` root rotations, or ``(T, F, 4)`` rotations of ``fixed_joints``
+            (the joints the model leaves out, default the root alone).
         height: the skeleton height in file units (residual scale).
         options: solver settings (see :class:`IKOptions`).
         t0: optional ``(T, k)`` start; replaces the coarse-to-fine start.
@@ -189,16 +196,22 @@ def solve_ik(
     """
     root_positions = jnp.asarray(root_positions, jnp.float32)
     root_rotations = jnp.asarray(root_rotations, jnp.float32)
+    if root_rotations.ndim == 2:
+        root_rotations = root_rotations[:, None, :]
     targets = jnp.asarray(targets, jnp.float32)
+    fixed_joints = tuple(int(j) for j in fixed_joints)
     n = targets.shape[0]
     k = model.k
     end_points = tuple(int(e) for e in end_points)
     scale = float(height)
+    # One executable (chunk size, refine_steps) serves every stage: tracing an optimistix solve
+    # costs seconds even when the persistent cache holds its compiled code.
+    chunk = min(options.chunk, _bucket(n))
 
     def solve(max_steps, start, p, q, tgt, tr):
-        chunk = min(options.chunk, _bucket(start.shape[0]))
         return _chunked(
-            lambda s, a, b, c, d: _solve_chunk(model, kinematics, end_points, scale, options, max_steps, s, a, b, c, d),
+            lambda s, a, b, c, d: _solve_chunk(model, kinematics, end_points, fixed_joints, scale, options,
+                                               max_steps, s, a, b, c, d),
             [start, p, q, tgt, tr], chunk)
 
     if t0 is not None:
@@ -210,12 +223,13 @@ def solve_ik(
     else:
         keys = np.unique(np.append(np.arange(0, n, options.stride), n - 1))
         key_tr = None if translations is None else translations[keys]
-        key_t, key_status, key_steps = solve(options.key_steps, jnp.zeros((len(keys), k), jnp.float32),
-                                             root_positions[keys], root_rotations[keys], targets[keys], key_tr)
+        key_t, _, key_steps = solve(options.key_steps, jnp.zeros((len(keys), k), jnp.float32),
+                                    root_positions[keys], root_rotations[keys], targets[keys], key_tr)
         start = _interpolate(key_t, keys, n)
         t, status, steps = solve(options.refine_steps, start, root_positions, root_rotations, targets, translations)
         steps = steps.at[keys].add(key_steps)
-    rotations, rms = _finish(model, kinematics, end_points, t, root_positions, root_rotations, targets, translations)
+    rotations, rms = _finish(model, kinematics, end_points, fixed_joints, t, root_positions, root_rotations, targets,
+                             translations)
     return IKResult(t, rotations, status, rms, steps)
 
 

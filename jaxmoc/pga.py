@@ -97,11 +97,13 @@ class PoseModel(eqx.Module):
         k: int | None = None,
         variance: float | None = None,
         form: Form = "sum",
+        joints: tuple[int, ...] | None = None,
     ) -> "PoseModel":
         """Fit the model to a clip.
 
         Args:
             motion: a :class:`Motion` (the root is left out) or ``(T, n, 4)`` inner-joint rotations.
+            joints: with a Motion, the joints to model (default: all but the root).
             k: number of geodesics. Clamped to ``3n``; geodesics past the data's rank have zero variance.
             variance: alternatively, the smallest ``k`` whose explained-variance fraction reaches this.
             form: ``"sum"`` or ``"product"``, see the module docstring.
@@ -111,8 +113,8 @@ class PoseModel(eqx.Module):
         if form not in ("product", "sum"):
             raise ValueError(f"form must be 'product' or 'sum', got {form!r}")
         if isinstance(motion, Motion):
-            rotations = motion.rotations[:, 1:]
-            joints = tuple(range(1, motion.skeleton.num_joints))
+            joints = tuple(range(1, motion.skeleton.num_joints)) if joints is None else tuple(joints)
+            rotations = motion.rotations[:, list(joints)]
         else:
             rotations = np.asarray(motion)
             joints = tuple(range(1, rotations.shape[1] + 1))
@@ -181,9 +183,24 @@ class PoseModel(eqx.Module):
         q, _ = jax.lax.scan(apply, self.mean, t[:, None, None] * self.geodesics)
         return q
 
-    def full_rotations(self, t: jax.Array, root_rotation: jax.Array) -> jax.Array:
-        """``(..., J, 4)`` all joint rotations: the root's, then the decoded inner joints."""
-        return jnp.concatenate([root_rotation[..., None, :], self.decode(t)], axis=-2)
+    def full_rotations(self, t: jax.Array, fixed_rotations: jax.Array, fixed_joints: tuple[int, ...] = (0,)) -> jax.Array:
+        """``(..., J, 4)`` rotations of every joint: ``fixed_rotations (..., F, 4)`` of the
+        ``fixed_joints`` (by default the root alone, ``(..., 4)`` accepted) and the decoded rest."""
+        if fixed_rotations.ndim == t.ndim:
+            fixed_rotations = fixed_rotations[..., None, :]
+        parts = jnp.concatenate([fixed_rotations, self.decode(t)], axis=-2)
+        order = np.argsort(np.asarray(tuple(fixed_joints) + tuple(self.joints)))
+        return parts[..., order, :]
+
+    def padded(self, k: int) -> "PoseModel":
+        """The model with zero geodesics appended up to ``k`` (same poses; shares compiled solves)."""
+        extra = k - self.k
+        if extra <= 0:
+            return self
+        zeros = jnp.zeros((extra,) + self.geodesics.shape[1:], self.geodesics.dtype)
+        return PoseModel(self.mean, jnp.concatenate([self.geodesics, zeros]),
+                         jnp.concatenate([self.variances, jnp.zeros(extra, self.variances.dtype)]),
+                         self.total_variance, self.joints, self.form)
 
     def project(self, rotations: jax.Array, refine_steps: int = 0) -> jax.Array:
         """``decode(encode(rotations, refine_steps))``: the model's pose nearest in the tangent space."""
