@@ -1,0 +1,141 @@
+"""Rate control: the smallest file whose *decoded* motion meets a distortion (or error) target.
+
+Search, measured on real decodes (DESIGN.md §4 distortion, end-joint max error in cm):
+
+1. candidate ``k`` from the PGA projection alone (no IK): the smallest ``k`` whose projected poses
+   reach 1.3 times the distortion target (IK from stored end joints does better than projection);
+   then, for each end-joint preset (``"merged"``; ``"leaves"`` too where hands carry fingers), the
+   smallest of those ``k`` whose decode with fine trajectory steps meets 85 % of the target;
+2. for that ``k`` and the next one, and a few dropped-level counts, a bisection on one scale of all
+   trajectory steps (centimetres and degrees together) for the coarsest that still meets the target;
+3. the smallest encoding found wins.
+
+Fields named in ``fixed`` keep the base settings' values. Each trial is one encode and one decode
+(about 0.3 s for a thousand frames after compile; ``k`` is padded to buckets of 4, so the solve
+compiles once per bucket).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from . import metrics
+from .codec import CodecSettings, Encoded, decode, encode
+from .errors import JaxmocError
+from .kinematics import motion_global_positions
+from .pga import PoseModel
+from .skeleton import Motion
+
+__all__ = ["RateResult", "choose_settings"]
+
+K_CANDIDATES = (4, 6, 8, 10, 12, 14, 16, 20, 24, 28, 32, 40, 48)
+DROP_CANDIDATES = (1, 3)
+FINE = dict(position_step_cm=0.2, root_step_cm=0.2, rotation_step_deg=0.2)
+
+
+@dataclasses.dataclass
+class RateResult:
+    encoded: Encoded
+    distortion: float
+    end_joint_max_error_cm: float
+    trials: list[dict]
+
+
+def choose_settings(motion: Motion, target_distortion: float | None, max_error_cm: float | None,
+                    base: CodecSettings = CodecSettings(), fixed: set[str] = frozenset(), bisection_steps: int = 4) -> RateResult:
+    """Search settings for the smallest file meeting the targets on this clip (see module doc)."""
+    if target_distortion is None and max_error_cm is None:
+        raise ValueError("give target_distortion and/or max_error_cm")
+    positions = np.asarray(motion_global_positions(motion), np.float64)
+    trials: list[dict] = []
+    fits: dict = {}
+    cm = motion.skeleton.cm_per_unit
+
+    def trial(settings: CodecSettings):
+        key = settings.end_joints if isinstance(settings.end_joints, str) else tuple(settings.end_joints)
+        if key not in fits:
+            fits[key] = None
+        enc = encode(motion, settings, positions=positions, full_model=fits.get(("model", settings.form)))
+        if ("model", settings.form) not in fits:
+            split_joints = enc.model.joints
+            fits[("model", settings.form)] = PoseModel.fit(motion, k=None, form=settings.form, joints=split_joints)
+        dec = decode(enc.data)
+        b = np.asarray(motion_global_positions(dec.motion))
+        d = metrics.distortion(positions, b)
+        end_max = metrics.position_errors(positions, b, cm, list(dec.end_points))["max_cm"]
+        ok = (target_distortion is None or d <= target_distortion) and (max_error_cm is None or end_max <= max_error_cm)
+        trials.append({"settings": settings, "bytes": len(enc.data), "distortion": d, "end_max_cm": end_max, "ok": ok})
+        return enc, d, end_max, ok
+
+    def meets(d, end_max, slack=1.0):
+        return ((target_distortion is None or d <= slack * target_distortion)
+                and (max_error_cm is None or end_max <= slack * max_error_cm))
+
+    skel = motion.skeleton
+    kids = skel.children()
+    n_leaves = sum(1 for i in range(skel.num_points) if not kids[i])
+    presets = [base.end_joints] if "end_joints" in fixed else (
+        ["merged", "leaves"] if n_leaves >= 2 * len(skel.default_end_points()) else ["merged"])
+    n_dof = 3 * (motion.skeleton.num_joints - 1)
+    k_list = [base.geodesics] if "geodesics" in fixed else _k_candidates(motion, positions, n_dof, target_distortion)
+    best: tuple | None = None
+    for preset in presets:
+        feasible_k = []
+        for k in k_list:
+            settings = dataclasses.replace(base, geodesics=k, end_joints=preset,
+                                           **{f: v for f, v in FINE.items() if f not in fixed})
+            enc, d, end_max, ok = trial(settings)
+            if meets(d, end_max, 0.85) or (k == k_list[-1] and ok):
+                feasible_k.append(k)
+                if ok and (best is None or len(enc.data) < best[0]):
+                    best = (len(enc.data), enc, d, end_max)
+                nxt = k_list.index(k) + 1
+                if nxt < len(k_list):
+                    feasible_k.append(k_list[nxt])
+                break
+        for k in feasible_k:
+            drops = [base.drop_levels] if "drop_levels" in fixed else DROP_CANDIDATES
+            for drop in drops:
+                low, high = 0.0, math.log(40.0)  # log of the step scale: 1x to 40x the base steps
+                for _ in range(bisection_steps):
+                    mid = 0.5 * (low + high)
+                    scale = math.exp(mid)
+                    steps = {f: getattr(CodecSettings(), f) * scale for f in FINE if f not in fixed}
+                    settings = dataclasses.replace(base, geodesics=k, end_joints=preset, drop_levels=drop, **steps)
+                    enc, d, end_max, ok = trial(settings)
+                    if ok:
+                        low = mid
+                        if best is None or len(enc.data) < best[0]:
+                            best = (len(enc.data), enc, d, end_max)
+                    else:
+                        high = mid
+    if best is None:
+        raise JaxmocError(
+            f"no settings tried reach distortion {target_distortion} / end-joint error {max_error_cm} cm on this clip "
+            f"(best distortion seen {min(t['distortion'] for t in trials):.2f}); loosen the target or raise --geodesics")
+    return RateResult(best[1], best[2], best[3], trials)
+
+
+def _k_candidates(motion: Motion, positions: np.ndarray, n_dof: int, target: float | None) -> list[int]:
+    """``K_CANDIDATES`` from the first whose PGA projection (true root, no IK) is within 1.3 x target."""
+    ks = [k for k in K_CANDIDATES if k <= n_dof] or [n_dof]
+    if target is None:
+        return ks
+    import jax.numpy as jnp
+
+    from .kinematics import Kinematics, global_positions
+
+    full = PoseModel.fit(motion)
+    kin = Kinematics.from_skeleton(motion.skeleton)
+    rotations = jnp.asarray(motion.rotations, jnp.float32)
+    for i, k in enumerate(ks):
+        model = full.truncate(k)
+        projected = rotations.at[:, 1:].set(model.project(rotations[:, 1:]))
+        d = metrics.distortion(positions, np.asarray(global_positions(kin, jnp.asarray(motion.root_positions, jnp.float32),
+                                                                    projected)))
+        if d <= 1.3 * target:
+            return ks[i:]
+    return ks[-1:]
