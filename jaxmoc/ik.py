@@ -53,6 +53,8 @@ class IKOptions:
         linear_solver: ``"cholesky"`` (normal equations, k x k) or ``"qr"`` (optimistix's default).
         key_steps: step budget of the key-frame solve in coarse-to-fine mode; a key frame still
             unconverged then goes on converging in the refinement.
+        polish_rounds: after the refinement, up to this many more rounds of ``refine_steps``
+            for the frames that have not converged yet (only those frames are solved again).
     """
 
     rtol: float = 1e-4
@@ -65,6 +67,11 @@ class IKOptions:
     jac: str = "fwd"
     linear_solver: str = "cholesky"
     key_steps: int = 15
+    polish_rounds: int = 0
+
+    def solver_fields(self) -> tuple:
+        """The fields that change the compiled solve (the rest only change how often it runs)."""
+        return (self.rtol, self.atol, self.prior, self.jac, self.linear_solver)
 
 
 class IKResult(eqx.Module):
@@ -102,12 +109,13 @@ def _residual_fn(model: PoseModel, kin: Kinematics, end_points: tuple[int, ...],
 
 
 @eqx.filter_jit
-def _solve_chunk(model, kin, end_points, fixed_joints, scale, options: IKOptions, max_steps, t0, root_p, root_q,
+def _solve_chunk(model, kin, end_points, fixed_joints, scale, solver_fields: tuple, max_steps, t0, root_p, root_q,
                  targets, translations):
     """vmapped LM over one chunk: ``(C, k)`` starts -> values, status, steps."""
-    residual = _residual_fn(model, kin, end_points, fixed_joints, scale, options.prior)
-    linear = lx.Normal(lx.Cholesky()) if options.linear_solver == "cholesky" else lx.QR()
-    solver = optx.LevenbergMarquardt(rtol=options.rtol, atol=options.atol, linear_solver=linear)
+    rtol, atol, prior, jac, linear_solver = solver_fields
+    residual = _residual_fn(model, kin, end_points, fixed_joints, scale, prior)
+    linear = lx.Normal(lx.Cholesky()) if linear_solver == "cholesky" else lx.QR()
+    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=linear)
     valid = (jnp.all(jnp.isfinite(targets), axis=(-1, -2)) & jnp.all(jnp.isfinite(root_p), -1)
              & jnp.all(jnp.isfinite(root_q), axis=(-1, -2)))
 
@@ -118,7 +126,7 @@ def _solve_chunk(model, kin, end_points, fixed_joints, scale, options: IKOptions
         own = kin.positions(safe_p, model.full_rotations(t_start, safe_q, fixed_joints), tr)[np.asarray(end_points)]
         safe_target = jnp.where(ok, target, own)
         sol = optx.least_squares(residual, solver, t_start, args=(safe_p, safe_q, safe_target, tr),
-                                 max_steps=max_steps, throw=False, options={"jac": options.jac})
+                                 max_steps=max_steps, throw=False, options={"jac": jac})
         value = sol.value
         finite = jnp.all(jnp.isfinite(value))
         status = jnp.where(sol.result == optx.RESULTS.successful, CONVERGED,
@@ -210,8 +218,8 @@ def solve_ik(
 
     def solve(max_steps, start, p, q, tgt, tr):
         return _chunked(
-            lambda s, a, b, c, d: _solve_chunk(model, kinematics, end_points, fixed_joints, scale, options,
-                                               max_steps, s, a, b, c, d),
+            lambda s, a, b, c, d: _solve_chunk(model, kinematics, end_points, fixed_joints, scale,
+                                               options.solver_fields(), max_steps, s, a, b, c, d),
             [start, p, q, tgt, tr], chunk)
 
     if t0 is not None:
@@ -228,6 +236,19 @@ def solve_ik(
         start = _interpolate(key_t, keys, n)
         t, status, steps = solve(options.refine_steps, start, root_positions, root_rotations, targets, translations)
         steps = steps.at[keys].add(key_steps)
+
+    def polish(t, status, steps, frames):
+        for _ in range(options.polish_rounds):
+            again = frames[np.asarray(status)[frames] == MAX_STEPS]
+            if not len(again):
+                break
+            tr = None if translations is None else translations[again]
+            t_again, s_again, n_again = solve(options.refine_steps, t[again], root_positions[again],
+                                              root_rotations[again], targets[again], tr)
+            t, status, steps = t.at[again].set(t_again), status.at[again].set(s_again), steps.at[again].add(n_again)
+        return t, status, steps
+
+    t, status, steps = polish(t, status, steps, np.arange(n))
     rotations, rms = _finish(model, kinematics, end_points, fixed_joints, t, root_positions, root_rotations, targets,
                              translations)
     return IKResult(t, rotations, status, rms, steps)

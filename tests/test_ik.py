@@ -1,0 +1,100 @@
+"""IK in geodesic coordinates on a real clip: exact targets, real targets, bad targets, gradients."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxmoc
+from jaxmoc.ik import CONVERGED, INVALID_TARGET, IKOptions, solve_ik
+from jaxmoc.kinematics import Kinematics
+from jaxmoc.pga import PoseModel
+
+# key_steps == refine_steps: one compiled solve serves the whole module
+OPTIONS = IKOptions(key_steps=20, refine_steps=20, chunk=256, polish_rounds=5)
+
+
+@pytest.fixture(scope="module")
+def setup(load_data):
+    m = load_data("bvh/131_02_max.bvh").slice(0, 256)
+    model = PoseModel.fit(m, k=12)
+    kin = Kinematics.from_skeleton(m.skeleton)
+    ends = m.skeleton.default_end_points()
+    positions = jaxmoc.global_positions(m)
+    return m, model, kin, ends, positions
+
+
+def solve(setup, targets, root_q=None, root_p=None, options=OPTIONS):
+    m, model, kin, ends, _ = setup
+    return solve_ik(model, kin, ends, m.root_positions if root_p is None else root_p,
+                    m.rotations[:, 0] if root_q is None else root_q, targets, height=m.skeleton.height(), options=options)
+
+
+def test_targets_from_known_coordinates_are_met(setup):
+    m, model, kin, ends, _ = setup
+    t_true = model.encode(jnp.asarray(m.rotations[:, 1:], jnp.float32))  # realistic, smooth coordinates
+    rotations = model.full_rotations(t_true, jnp.asarray(m.rotations[:, 0], jnp.float32))
+    targets = kin.positions(jnp.asarray(m.root_positions, jnp.float32), rotations)[:, list(ends)]
+    # From t = 0 for every frame: an interpolated start can land a frame in another local minimum.
+    result = solve(setup, targets, options=IKOptions(stride=1, max_steps=200, chunk=256))
+    h = m.skeleton.height()
+    got = kin.positions(jnp.asarray(m.root_positions, jnp.float32), result.rotations)[:, list(ends)]
+    assert float(jnp.max(jnp.linalg.norm(got - targets, axis=-1))) < 1e-4 * h
+    assert np.mean(np.asarray(result.status) == CONVERGED) > 0.95
+    # with 5 end points and 12 coordinates, t is not unique; it should still be near the truth
+    assert float(jnp.median(jnp.linalg.norm(result.t - t_true, axis=-1) / jnp.linalg.norm(t_true, axis=-1))) < 0.5
+
+
+def test_real_targets_do_at_least_as_well_as_projection(setup):
+    m, model, kin, ends, positions = setup
+    targets = positions[:, list(ends)]
+    result = solve(setup, targets)
+    assert np.all(np.isfinite(np.asarray(result.t)))
+    projected = model.full_rotations(model.encode(jnp.asarray(m.rotations[:, 1:], jnp.float32)),
+                                     jnp.asarray(m.rotations[:, 0], jnp.float32))
+    proj_pos = np.asarray(kin.positions(jnp.asarray(m.root_positions, jnp.float32), projected))[:, list(ends)]
+    ik_pos = np.asarray(kin.positions(jnp.asarray(m.root_positions, jnp.float32), result.rotations))[:, list(ends)]
+    ik_err = np.linalg.norm(ik_pos - targets, axis=-1)
+    proj_err = np.linalg.norm(proj_pos - targets, axis=-1)
+    assert ik_err.mean() <= proj_err.mean() and ik_err.max() <= proj_err.max()
+    np.testing.assert_allclose(np.asarray(result.residual), np.sqrt(np.mean(ik_err**2, -1)), rtol=1e-3, atol=1e-5)
+
+
+def test_unreachable_and_nan_targets_get_their_status(setup):
+    m, model, kin, ends, positions = setup
+    targets = np.array(positions[:, list(ends)], np.float32)
+    h = m.skeleton.height()
+    clean = solve(setup, targets)
+    targets[10, 0] += np.array([10 * h, 0, 0], np.float32)  # ten body heights away
+    targets[21, 1, 2] = np.nan
+    root_q = np.array(m.rotations[:, 0])
+    root_q[30] = np.nan
+    result = solve(setup, targets, root_q=root_q)
+    status = np.asarray(result.status)
+    assert status[21] == INVALID_TARGET and status[30] == INVALID_TARGET
+    assert float(result.residual[10]) > 2 * h  # the unreachable frame is reported by its residual
+    assert np.all(np.isfinite(np.asarray(result.rotations)[10]))
+    # frames are solved independently (none of 10, 21, 30 is a key frame): the others are untouched
+    others = np.setdiff1d(np.arange(len(status)), [10, 21, 30])
+    np.testing.assert_allclose(np.asarray(result.t)[others], np.asarray(clean.t)[others], atol=1e-5)
+    assert np.all(np.isfinite(np.asarray(result.t)))
+
+
+def test_solution_is_differentiable_through_the_implicit_adjoint(setup):
+    m, model, kin, ends, positions = setup
+    frames = slice(100, 108)
+    targets = jnp.asarray(positions[frames][:, list(ends)], jnp.float32)
+    root_p = jnp.asarray(m.root_positions[frames], jnp.float32)
+    root_q = jnp.asarray(m.rotations[frames, 0], jnp.float32)
+    options = IKOptions(stride=1, max_steps=20, chunk=256)  # the module's compiled forward solve
+    weights = jnp.asarray(np.random.default_rng(0).normal(size=(8, model.k)), jnp.float32)
+
+    def loss(targets):
+        r = solve_ik(model, kin, ends, root_p, root_q, targets, height=m.skeleton.height(), options=options)
+        return jnp.sum(r.t * weights)
+
+    g = jax.grad(loss)(targets)
+    assert np.all(np.isfinite(np.asarray(g))) and float(jnp.max(jnp.abs(g))) > 0
+    d = jnp.asarray(np.random.default_rng(1).normal(size=targets.shape), jnp.float32) * 0.02
+    fd = (loss(targets + d) - loss(targets - d)) / 2
+    np.testing.assert_allclose(float(jnp.vdot(g, d)), float(fd), rtol=0.1, atol=1e-3)
