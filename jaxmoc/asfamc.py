@@ -372,3 +372,29 @@ def format_asf(skeleton: Skeleton) -> str:
 def write_asf(skeleton: Skeleton, path) -> None:
     with open(path, "w") as f:
         f.write(format_asf(skeleton))
+
+
+def project_to_dofs(motion: Motion) -> Motion:
+    """The motion with every bone's rotation reduced to its ASF dofs (what an AMC file can hold).
+
+    Rotations that come out of a pose model are not confined to a bone's dofs (a knee with only
+    ``rx`` gets small turns about other axes); writing AMC drops those turns, so the decoder
+    applies the same projection to give back exactly what the file will say.
+    """
+    skel = motion.skeleton
+    if skel.asf is None:
+        return motion
+    axis_q = skel.asf["axis_quaternions"]
+    rotations = motion.rotations.copy()
+    for j, d in enumerate(skel.asf["dofs"]):
+        rot = [x[1] for x in d if x[0] == "r"]
+        if len(rot) == 3 and j != 0:
+            continue
+        c = np.broadcast_to(axis_q[j], rotations[:, j].shape)
+        if rot:
+            m = quat.multiply(quat.multiply(quat.conjugate(c), rotations[:, j]), c)
+            m = _acclaim_rotation(_acclaim_angles(m, "".join(rot)), "".join(rot))
+        else:
+            m = np.tile([1.0, 0.0, 0.0, 0.0], (motion.num_frames, 1))
+        rotations[:, j] = quat.multiply(quat.multiply(c, m), quat.conjugate(c))
+    return motion.replace(rotations=quat.make_continuous(rotations, axis=0))

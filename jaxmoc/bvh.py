@@ -306,3 +306,24 @@ def _as_bvh_layout(motion: Motion) -> Motion:
         (POSITION_CHANNELS if j == 0 else ()) + ("Zrotation", "Yrotation", "Xrotation") for j in range(skel.num_joints)
     )
     return motion.replace(skeleton=skel.replace(channels=chans, source_format="bvh", asf=None))
+
+
+def project_to_channels(motion: Motion) -> Motion:
+    """The motion with each joint's rotation reduced to its rotation channels (what a BVH file holds).
+
+    Only joints with fewer than three rotation channels change; see :func:`asfamc.project_to_dofs`.
+    """
+    skel = motion.skeleton
+    partial = [j for j, ch in enumerate(skel.channels) if sum(c in ROTATION_CHANNELS for c in ch) < 3]
+    if not partial:
+        return motion
+    rotations = motion.rotations.copy()
+    for j in partial:
+        axes = "".join(c[0] for c in skel.channels[j] if c in ROTATION_CHANNELS)
+        q = np.tile([1.0, 0.0, 0.0, 0.0], (motion.num_frames, 1))
+        if axes:
+            angles = quat.euler_track(rotations[:, j], axes)
+            for i, a in enumerate(axes):
+                q = quat.multiply(q, quat._axis_quaternion("XYZ".index(a), angles[:, i]))
+        rotations[:, j] = q
+    return motion.replace(rotations=quat.make_continuous(rotations, axis=0))

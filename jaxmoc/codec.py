@@ -29,9 +29,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import quaternions as quat
-from .asfamc import format_asf, parse_asf
+from .asfamc import format_asf, parse_asf, project_to_dofs
 from .bitstream import decode_varints, encode_varints, pack, unpack
-from .bvh import format_bvh, parse_bvh
+from .bvh import format_bvh, parse_bvh, project_to_channels
 from .errors import InvalidMotionError, JmocFormatError
 from .ik import IKOptions, IKResult, solve_ik
 from .kinematics import Kinematics
@@ -406,6 +406,8 @@ def decode(data: bytes, path=None, ik_options: IKOptions | None = None) -> Decod
     rotations = np.asarray(result.rotations, np.float64)
     rotations = quat.make_continuous(quat.normalize(rotations), axis=0)
     motion = Motion(skeleton, meta["frame_time"], root_positions, rotations, translations)
+    # what the source format can hold is what the decoder returns (and what metrics measure)
+    motion = project_to_dofs(motion) if fmt == "asf" else project_to_channels(motion)
     result = IKResult(result.t[:, :k], result.rotations, result.status, result.residual, result.steps)
     return Decoded(motion, result, end_points, targets, time.perf_counter() - start, meta)
 

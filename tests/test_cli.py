@@ -1,0 +1,81 @@
+"""The command line end to end in subprocesses, on the bundled sample."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import jaxmoc
+from jaxmoc.metrics import distortion
+
+from conftest import ROOT
+
+
+def run(*args, env=None):
+    e = dict(os.environ, JAXMOC_CACHE=str(ROOT / ".jax_cache"))
+    return subprocess.run([sys.executable, "-m", "jaxmoc", *map(str, args)], capture_output=True, text=True, env=e)
+
+
+@pytest.fixture(scope="module")
+def compressed(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("cli")
+    out = folder / "walk.jmoc"
+    r = run("compress", jaxmoc.sample_path("walk"), out, "-k", 12, "--drop-levels", 3, "--step", 2)
+    assert r.returncode == 0, r.stderr
+    assert "ratio" in r.stdout
+    return folder, out
+
+
+def test_compress_info_decompress(compressed):
+    folder, jmoc = compressed
+    info = run("info", jmoc)
+    assert info.returncode == 0 and "1247 at 120.000 fps" in info.stdout and "k = 12" in info.stdout
+    bvh = folder / "walk.bvh"
+    r = run("decompress", jmoc, bvh)
+    assert r.returncode == 0, r.stderr
+    original = jaxmoc.load(jaxmoc.sample_path("walk"))
+    decoded = jaxmoc.load(bvh)
+    assert decoded.skeleton.same_hierarchy(original.skeleton) and decoded.num_frames == original.num_frames
+    assert distortion(jaxmoc.global_positions(original), jaxmoc.global_positions(decoded)) < 6.0
+
+
+def test_outputs_are_never_overwritten_without_force(compressed):
+    folder, jmoc = compressed
+    before = jmoc.read_bytes()
+    r = run("compress", jaxmoc.sample_path("run"), jmoc, "-k", 8)
+    assert r.returncode == 2 and "--force" in r.stderr and jmoc.read_bytes() == before
+    target = folder / "exists.bvh"
+    target.write_text("keep me")
+    r = run("decompress", jmoc, target)
+    assert r.returncode == 2 and target.read_text() == "keep me"
+
+
+def test_corrupt_jmoc_fails_cleanly(compressed):
+    folder, jmoc = compressed
+    data = bytearray(jmoc.read_bytes())
+    data[len(data) // 2] ^= 0x40
+    bad = folder / "bad.jmoc"
+    bad.write_bytes(bytes(data))
+    out = folder / "never.bvh"
+    r = run("decompress", bad, out)
+    assert r.returncode == 2 and "byte" in r.stderr and "Traceback" not in r.stderr
+    assert not out.exists() and not list(folder.glob("*.part"))
+    trunc = folder / "trunc.jmoc"
+    trunc.write_bytes(bytes(data[:40]))
+    r = run("info", trunc)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+
+
+def test_eval_json_has_every_field(compressed):
+    r = run("eval", jaxmoc.sample_path("run"), "--json", "-k", 8, "--drop-levels", 1)
+    assert r.returncode == 0, r.stderr
+    row = json.loads(r.stdout.strip().splitlines()[-1])
+    for key in ("file", "frames", "joints", "channels", "geodesics", "raw_bytes", "compressed_bytes", "ratio",
+                "bits_per_frame", "distortion", "mean_error_cm", "max_error_cm", "end_joint_max_error_cm",
+                "jitter_cm", "decode_ms_per_frame", "compile_s", "encode_s", "foot_skate_cm_per_s"):
+        assert key in row, key
+    assert row["frames"] == 141 and row["ratio"] == pytest.approx(row["raw_bytes"] / row["compressed_bytes"])
+    assert 0 < row["distortion"] < 20 and np.isfinite(row["decode_ms_per_frame"])
