@@ -188,6 +188,34 @@ def _demo(args) -> int:
     return 0
 
 
+def _edit(args) -> int:
+    from . import editing
+    from .io import atomic_write, save
+
+    out = Path(args.output)
+    if out.exists() and not args.force:
+        raise JaxmocError(f"{out}: file exists; pass --force to overwrite it")
+    stored = editing.load(args.input)
+    if not (args.pin_feet or args.move or args.offset_root):
+        raise JaxmocError("no edit given: use --pin-feet, --move NAME DX DY DZ or --offset-root DX DY DZ")
+    cm = stored.skeleton.cm_per_unit
+    frames = tuple(args.frames) if args.frames else None
+    for name, dx, dy, dz in args.move or []:
+        offset = [float(dx) / cm, float(dy) / cm, float(dz) / cm]
+        stored = editing.move_end_joint(stored, name, offset, frames, args.blend)
+    if args.offset_root:
+        stored = editing.offset_root(stored, [v / cm for v in args.offset_root], frames, args.blend)
+    if args.pin_feet:
+        stored = editing.pin_feet(stored)
+    if out.suffix.lower() == ".jmoc":
+        atomic_write(out, editing.to_jmoc(stored), force=args.force)
+        written = [out]
+    else:
+        written = save(editing.apply(stored), out, force=args.force)
+    print(f"{args.input} -> {', '.join(map(str, written))}")
+    return 0
+
+
 def _info_jmoc(path) -> None:
     from .codec import describe_file
 
@@ -248,6 +276,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", metavar="OUT.png", help="also write the rate-distortion picture of the first file")
     p.add_argument("--force", action="store_true", help="overwrite the plot")
     p.set_defaults(run=_eval)
+
+    p = sub.add_parser("edit", help="edit a .jmoc through its stored trajectories (writes .jmoc, .bvh or .amc)")
+    p.add_argument("input")
+    p.add_argument("output")
+    p.add_argument("--pin-feet", action="store_true", help="hold each foot still while it is on the ground")
+    p.add_argument("--move", nargs=4, action="append", metavar=("NAME", "DX", "DY", "DZ"),
+                   help="translate an end joint's path by DX DY DZ cm (over --frames)")
+    p.add_argument("--offset-root", nargs=3, type=float, metavar=("DX", "DY", "DZ"), help="move the whole body, cm")
+    p.add_argument("--frames", nargs=2, type=int, metavar=("START", "STOP"), help="frame range of --move/--offset-root")
+    p.add_argument("--blend", type=int, default=10, help="frames to ease in and out of the range (default 10)")
+    p.add_argument("--force", action="store_true", help="overwrite the output")
+    p.set_defaults(run=_edit)
 
     p = sub.add_parser("demo", help="the main job on the bundled sample: compress, decode, measure")
     p.add_argument("--output", default="jaxmoc-demo", help="folder for the .jmoc and decoded .bvh (default jaxmoc-demo)")

@@ -39,8 +39,8 @@ from .pga import PoseModel
 from .pyramid import analyze, from_codes, level_sizes, max_levels, synthesize
 from .skeleton import Motion, Skeleton
 
-__all__ = ["CodecSettings", "Encoded", "compress", "decompress", "decode", "describe", "describe_file",
-           "end_points_for"]
+__all__ = ["CodecSettings", "Encoded", "Stored", "encode", "compress", "decompress", "decode", "read", "reconstruct",
+           "describe", "describe_file", "end_points_for", "settings_of"]
 
 _LIMITS = {"frames": 10_000_000, "joints": 2_000, "end_points": 500, "geodesics": 6_000, "levels": 30}
 
@@ -52,7 +52,8 @@ class CodecSettings:
     Attributes:
         geodesics: ``k``, principal geodesics of the pose model.
         end_joints: ``"merged"`` (leaves, fingers and eyes merged: DESIGN.md §3), ``"leaves"``
-            (every leaf), or a tuple of point names (joints, or ``"<joint>_end"`` End Sites).
+            (every leaf), ``"dense"`` (leaves plus the middle joint of each limb: knees, elbows;
+            for low distortion targets), or a tuple of point names (joints, or ``"<joint>_end"``).
         levels: pyramid levels (default: as many as leave at least 4 coarsest samples).
         drop_levels: finest pyramid levels whose details are dropped (the paper's method).
         position_step_cm: quantization step of end-joint positions.
@@ -81,9 +82,20 @@ def end_points_for(skeleton: Skeleton, end_joints) -> tuple[int, ...]:
     """Point indices for a :attr:`CodecSettings.end_joints` value."""
     if end_joints == "merged":
         return skeleton.default_end_points()
-    if end_joints == "leaves":
+    if end_joints in ("leaves", "dense"):
         kids = skeleton.children()
-        return tuple(i for i in range(skeleton.num_points) if not kids[i])
+        leaves = [i for i in range(skeleton.num_points) if not kids[i]]
+        if end_joints == "leaves":
+            return tuple(leaves)
+        # dense: the leaves and, on each limb, the joint halfway from the root (knees, elbows)
+        parents = skeleton.point_parents
+        extra = set()
+        for leaf in leaves:
+            chain = [leaf]
+            while parents[chain[-1]] >= 0:
+                chain.append(int(parents[chain[-1]]))
+            extra.add(chain[len(chain) // 2])
+        return tuple(sorted(set(leaves) | extra - {0}))
     if isinstance(end_joints, str):
         end_joints = tuple(n.strip() for n in end_joints.split(","))
     names = skeleton.point_names
@@ -302,9 +314,32 @@ def _read_meta(sections, path) -> dict:
     return meta
 
 
-def decode(data: bytes, path=None, ik_options: IKOptions | None = None) -> Decoded:
-    """Decode ``.jmoc`` bytes to a :class:`Decoded` (motion, IK status, decoded trajectories)."""
-    start = time.perf_counter()
+@dataclasses.dataclass
+class Stored:
+    """What a ``.jmoc`` file stores, decoded up to (not including) the IK: the editable form.
+
+    Attributes:
+        skeleton, model: the skeleton and the dequantized pose model.
+        root_positions: ``(T, 3)``; chain_rotations: ``(T, F, 4)`` rotations of ``chain`` joints.
+        targets: ``(T, E, 3)`` end-joint global trajectories of ``end_points``.
+        translations: ``(T, J, 3)`` local translations when the source animates inner offsets.
+    """
+
+    skeleton: Skeleton
+    model: PoseModel
+    frame_time: float
+    root_positions: np.ndarray
+    chain: tuple[int, ...]
+    chain_rotations: np.ndarray
+    end_points: tuple[int, ...]
+    targets: np.ndarray
+    translations: np.ndarray | None
+    meta: dict
+    edited: np.ndarray | None = None  # (T, E) bool: targets an edit changed (see jaxmoc.editing)
+
+
+def read(data: bytes, path=None) -> Stored:
+    """Parse and validate ``.jmoc`` bytes and rebuild every stored trajectory (no IK yet)."""
     sections = unpack(data, path)
     meta = _read_meta(sections, path)
     skel_raw, skel_offset = sections[b"SKEL"]
@@ -396,20 +431,36 @@ def decode(data: bytes, path=None, ik_options: IKOptions | None = None) -> Decod
         translations = np.broadcast_to(skeleton.offsets, (frames, j_count, 3)).copy()
         if animated:
             translations[:, list(animated)] = decoded_groups["translations"]
-        translations[:, 0] = root_positions
-    options = IKOptions(**meta["ik"]) if ik_options is None else ik_options
+    return Stored(skeleton, model, meta["frame_time"], root_positions, chain, chain_rotations, end_points, targets,
+                  translations, meta)
+
+
+def reconstruct(stored: Stored, ik_options: IKOptions | None = None) -> tuple[Motion, IKResult]:
+    """IK from stored (or edited) trajectories to a :class:`Motion` in the source's layout."""
+    skeleton = stored.skeleton
+    k = stored.model.k
+    options = IKOptions(**stored.meta["ik"]) if ik_options is None else ik_options
+    translations = None
+    if stored.translations is not None:
+        translations = np.array(stored.translations)
+        translations[:, 0] = stored.root_positions
     kin = Kinematics.from_skeleton(skeleton)
-    bucket = _geodesic_bucket(k)
-    result = solve_ik(model.padded(bucket), kin, end_points, root_positions, chain_rotations, targets,
-                      height=skeleton.height(), fixed_joints=chain, options=options,
-                      translations=None if translations is None else jnp.asarray(translations, jnp.float32))
-    rotations = np.asarray(result.rotations, np.float64)
-    rotations = quat.make_continuous(quat.normalize(rotations), axis=0)
-    motion = Motion(skeleton, meta["frame_time"], root_positions, rotations, translations)
+    result = solve_ik(stored.model.padded(_geodesic_bucket(k)), kin, stored.end_points, stored.root_positions,
+                      stored.chain_rotations, stored.targets, height=skeleton.height(), fixed_joints=stored.chain,
+                      options=options, translations=None if translations is None else jnp.asarray(translations, jnp.float32))
+    rotations = quat.make_continuous(quat.normalize(np.asarray(result.rotations, np.float64)), axis=0)
+    motion = Motion(skeleton, stored.frame_time, stored.root_positions, rotations, translations)
     # what the source format can hold is what the decoder returns (and what metrics measure)
-    motion = project_to_dofs(motion) if fmt == "asf" else project_to_channels(motion)
-    result = IKResult(result.t[:, :k], result.rotations, result.status, result.residual, result.steps)
-    return Decoded(motion, result, end_points, targets, time.perf_counter() - start, meta)
+    motion = project_to_dofs(motion) if skeleton.source_format == "asf" else project_to_channels(motion)
+    return motion, IKResult(result.t[:, :k], result.rotations, result.status, result.residual, result.steps)
+
+
+def decode(data: bytes, path=None, ik_options: IKOptions | None = None) -> Decoded:
+    """Decode ``.jmoc`` bytes to a :class:`Decoded` (motion, IK status, decoded trajectories)."""
+    start = time.perf_counter()
+    stored = read(data, path)
+    motion, result = reconstruct(stored, ik_options)
+    return Decoded(motion, result, stored.end_points, stored.targets, time.perf_counter() - start, stored.meta)
 
 
 def _geodesic_bucket(k: int) -> int:
@@ -439,6 +490,16 @@ def compress(motion: Motion, settings: CodecSettings | None = None, *, target_di
     from .rate import choose_settings
 
     return choose_settings(motion, target_distortion, max_error_cm, base, fixed=set(overrides)).encoded.data
+
+
+def settings_of(meta: dict) -> CodecSettings:
+    """The :class:`CodecSettings` a file was written with (from its header)."""
+    steps, cm = meta["tracks"]["steps"], meta["cm_per_unit"]
+    return CodecSettings(
+        geodesics=meta["model"]["k"], levels=meta["tracks"]["levels"], drop_levels=meta["tracks"]["drop"],
+        position_step_cm=steps["position"] * cm, root_step_cm=steps["root"] * cm,
+        rotation_step_deg=math.degrees(steps["rotation"]), model_step=meta["model"]["model_step"],
+        mean_step_deg=meta["model"]["mean_step_deg"], form=meta["model"]["form"], ik=IKOptions(**meta["ik"]))
 
 
 def describe(data: bytes, path=None) -> str:

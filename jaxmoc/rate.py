@@ -79,23 +79,32 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_error_c
     n_leaves = sum(1 for i in range(skel.num_points) if not kids[i])
     presets = [base.end_joints] if "end_joints" in fixed else (
         ["merged", "leaves"] if n_leaves >= 2 * len(skel.default_end_points()) else ["merged"])
+    fallback = [] if "end_joints" in fixed else [p for p in ("leaves", "dense") if p not in presets]
     n_dof = 3 * (motion.skeleton.num_joints - 1)
     k_list = [base.geodesics] if "geodesics" in fixed else _k_candidates(motion, positions, n_dof, target_distortion)
     best: tuple | None = None
-    for preset in presets:
+    from .codec import end_points_for
+
+    while presets:
+        preset = presets.pop(0)
+        # k beyond the number of end-joint coordinates leaves the IK underdetermined: no gain
+        constraints = 3 * len(end_points_for(skel, preset)) + 3
+        preset_ks = [k for k in k_list if k <= constraints] or k_list[:1]
         feasible_k = []
-        for k in k_list:
+        for k in preset_ks:
             settings = dataclasses.replace(base, geodesics=k, end_joints=preset,
                                            **{f: v for f, v in FINE.items() if f not in fixed})
             enc, d, end_max, ok = trial(settings)
-            if meets(d, end_max, 0.85) or (k == k_list[-1] and ok):
+            if meets(d, end_max, 0.85) or (k == preset_ks[-1] and ok):
                 feasible_k.append(k)
                 if ok and (best is None or len(enc.data) < best[0]):
                     best = (len(enc.data), enc, d, end_max)
-                nxt = k_list.index(k) + 1
-                if nxt < len(k_list):
-                    feasible_k.append(k_list[nxt])
+                nxt = preset_ks.index(k) + 1
+                if nxt < len(preset_ks):
+                    feasible_k.append(preset_ks[nxt])
                 break
+        if not feasible_k and fallback:
+            presets.append(fallback.pop(0))  # too few end joints for this target: add more
         for k in feasible_k:
             drops = [base.drop_levels] if "drop_levels" in fixed else DROP_CANDIDATES
             for drop in drops:

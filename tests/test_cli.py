@@ -79,3 +79,13 @@ def test_eval_json_has_every_field(compressed):
         assert key in row, key
     assert row["frames"] == 141 and row["ratio"] == pytest.approx(row["raw_bytes"] / row["compressed_bytes"])
     assert 0 < row["distortion"] < 20 and np.isfinite(row["decode_ms_per_frame"])
+
+
+def test_edit_pin_feet(compressed):
+    folder, jmoc = compressed
+    out = folder / "pinned.jmoc"
+    r = run("edit", jmoc, out, "--pin-feet")
+    assert r.returncode == 0, r.stderr
+    assert jaxmoc.decompress(out.read_bytes()).num_frames == 1247
+    r = run("edit", jmoc, out, "--pin-feet")
+    assert r.returncode == 2 and "--force" in r.stderr
