@@ -62,6 +62,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser()
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "table1.json"))
     parser.add_argument("--clips", help="comma-separated clip files (default: all)")
+    parser.add_argument("--targets", default="d5.1,d7.1,acl", help="which columns to measure (default all)")
     args = parser.parse_args(argv)
     import jaxmoc
     from jaxmoc.cli import enable_compilation_cache
@@ -70,13 +71,13 @@ def main(argv=None):
     enable_compilation_cache()
     clips = [c for c in CLIPS if not args.clips or c[1] in args.clips.split(",")]
     rows = []
+    previous = {r["file"]: r for r in json.loads(Path(args.out).read_text())} if Path(args.out).exists() else {}
     for name, rel, skel, kind in clips:
         motion = jaxmoc.load(DATA / rel, None if skel is None else DATA / skel)
         row = {"name": name, "file": rel, "kind": kind, "frames": motion.num_frames, "joints": motion.skeleton.num_joints}
         row["lzma_ratio"], row["quant_delta_lzma_ratio"] = baselines(motion)
-        targets = [("d5.1", 5.1), ("d7.1", 7.1)]
-        if rel in ACL:
-            targets.append(("acl", ACL[rel][1]))
+        targets = [("d5.1", 5.1), ("d7.1", 7.1)] + ([("acl", ACL[rel][1])] if rel in ACL else [])
+        targets = [t for t in targets if t[0] in args.targets.split(",")]
         for key, target in targets:
             start = time.perf_counter()
             try:
@@ -88,7 +89,11 @@ def main(argv=None):
             print(f"{name} {key}: " + (result.get("error") or
                   f"ratio {result['ratio']:.1f} d {result['distortion']:.2f} k {result['geodesics']} "
                   f"{result['decode_ms_per_frame']:.3f} ms/frame"), file=sys.stderr, flush=True)
-        rows.append(row)
+        rows.append({**previous.get(rel, {}), **row})
+        previous.pop(rel, None)
+    rows += list(previous.values())
+    order = [c[1] for c in CLIPS]
+    rows.sort(key=lambda r: order.index(r["file"]) if r["file"] in order else len(order))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(rows, indent=1, default=str))
     print(markdown(rows))
@@ -101,7 +106,7 @@ def markdown(rows):
         def cell(key):
             x = r.get(key, {})
             return "—" if not x or "error" in x else f"{x['ratio']:.0f} ({x['distortion']:.2f})"
-        d5 = r["d5.1"]
+        d5 = r.get("d5.1", {})
         acl = ACL.get(r["file"])
         lines.append(
             f"| {r['name']} | {r['frames']} | {d5.get('geodesics', '—')} | {cell('d5.1')} | {cell('d7.1')} | "

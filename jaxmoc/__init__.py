@@ -5,7 +5,9 @@ trajectories through multiscale pyramids, and decoding by batched inverse kinema
 coordinates.
 """
 
+from .codec import CodecSettings, compress, decompress
 from .errors import InvalidMotionError, JaxmocError, JmocFormatError, MotionFormatError
+from .evaluation import evaluate
 from .io import load, sample_path, save
 from .kinematics import Kinematics, motion_global_positions
 from .skeleton import Motion, Skeleton
@@ -21,6 +23,10 @@ def global_positions(motion: Motion):
 
 
 __all__ = [
+    "CodecSettings",
+    "compress",
+    "decompress",
+    "evaluate",
     "InvalidMotionError",
     "JaxmocError",
     "JmocFormatError",

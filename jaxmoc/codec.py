@@ -336,6 +336,7 @@ class Stored:
     translations: np.ndarray | None
     meta: dict
     edited: np.ndarray | None = None  # (T, E) bool: targets an edit changed (see jaxmoc.editing)
+    original_targets: np.ndarray | None = None  # the targets as read, kept by the first edit
 
 
 def read(data: bytes, path=None) -> Stored:

@@ -55,10 +55,12 @@ def blend_weights(num_frames: int, frames: tuple[int, int], blend: int) -> np.nd
     return w
 
 
-def _mark(stored: Stored, column, weights) -> np.ndarray:
+def _mark(stored: Stored, column, weights) -> dict:
+    """The ``edited`` mask with ``column`` set where ``weights > 0``, and the targets as read."""
     edited = np.zeros(stored.targets.shape[:2], bool) if stored.edited is None else np.array(stored.edited)
     edited[weights > 0, column] = True
-    return edited
+    original = stored.targets if stored.original_targets is None else stored.original_targets
+    return {"edited": edited, "original_targets": original}
 
 
 def _end_index(stored: Stored, name: str) -> int:
@@ -75,14 +77,18 @@ def move_end_joint(stored: Stored, name: str, offset, frames: tuple[int, int] | 
     targets = np.array(stored.targets)
     column = _end_index(stored, name)
     targets[:, column] += w[:, None] * np.asarray(offset, np.float64)
-    return dataclasses.replace(stored, targets=targets, edited=_mark(stored, column, w))
+    return dataclasses.replace(stored, targets=targets, **_mark(stored, column, w))
 
 
 def offset_root(stored: Stored, offset, frames: tuple[int, int] | None = None, blend: int = 0) -> Stored:
     """Move the root and every end-joint path with it by ``offset`` over ``frames`` (the whole body)."""
     n = stored.targets.shape[0]
-    w = blend_weights(n, frames or (0, n), blend)[:, None] * np.asarray(offset, np.float64)
-    return dataclasses.replace(stored, root_positions=stored.root_positions + w, targets=stored.targets + w[:, None])
+    weights = blend_weights(n, frames or (0, n), blend)
+    w = weights[:, None] * np.asarray(offset, np.float64)
+    # The whole body moves rigidly: the pose model needs no freed joints, so nothing is marked.
+    original = None if stored.original_targets is None else stored.original_targets + w[:, None]
+    return dataclasses.replace(stored, root_positions=stored.root_positions + w, targets=stored.targets + w[:, None],
+                               original_targets=original)
 
 
 def feet(stored: Stored, up_axis: int = 1) -> list[int]:
@@ -110,7 +116,7 @@ def pin_feet(stored: Stored, up_axis: int = 1, blend: int = 4) -> Stored:
             pinned[up_axis] = targets[start:stop, e, up_axis].min()
             w = blend_weights(n, (int(start), int(stop)), blend)
             targets[:, e] = (1 - w[:, None]) * targets[:, e] + w[:, None] * pinned
-            stored = dataclasses.replace(stored, edited=_mark(stored, e, w))
+            stored = dataclasses.replace(stored, **_mark(stored, e, w))
     return dataclasses.replace(stored, targets=targets)
 
 
@@ -139,15 +145,19 @@ def _with_free_limbs(stored: Stored, columns) -> PoseModel:
 
 def apply(stored: Stored) -> Motion:
     """Decode the (edited) trajectories to a Motion by IK (see the module docstring)."""
-    motion, _ = reconstruct(stored)
     if stored.edited is None or not stored.edited.any():
-        return motion
+        return reconstruct(stored)[0]
+    # Frames the edit left alone decode from the targets as read, so they come out exactly as before
+    # (an edited key frame would otherwise change the interpolated start of its neighbours).
+    motion, _ = reconstruct(dataclasses.replace(stored, targets=stored.original_targets, edited=None,
+                                                original_targets=None))
     frames = np.nonzero(stored.edited.any(axis=1))[0]
     columns = np.nonzero(stored.edited.any(axis=0))[0]
     sub = dataclasses.replace(
         stored, model=_with_free_limbs(stored, columns), root_positions=stored.root_positions[frames],
         chain_rotations=stored.chain_rotations[frames], targets=stored.targets[frames],
-        translations=None if stored.translations is None else stored.translations[frames], edited=None)
+        translations=None if stored.translations is None else stored.translations[frames], edited=None,
+        original_targets=None)
     local, _ = reconstruct(sub)
     rotations = np.array(motion.rotations)
     rotations[frames] = local.rotations

@@ -11,30 +11,44 @@ class JaxmocError(Exception):
     """Base class of every error jaxmoc raises on purpose (the CLI prints these without a traceback)."""
 
 
-class MotionFormatError(JaxmocError, ValueError):
-    """A BVH, ASF or AMC file that cannot be read. Names the file and the 1-based line."""
+class _FileError(JaxmocError, ValueError):
+    """An error at a place in a file: ``path``, ``where`` (a line or byte offset, or None), ``reason``."""
 
-    def __init__(self, path: str | os.PathLike | None, line: int | None, message: str):
+    unnamed = "<input>"
+
+    def __init__(self, path: str | os.PathLike | None, where: int | None, message: str):
         self.path = None if path is None else os.fspath(path)
+        self.reason = message
+        place = self.path or self.unnamed
+        if where is not None:
+            place += self.place(where)
+        super().__init__(f"{place}: {message}")
+
+
+class MotionFormatError(_FileError):
+    """A BVH, ASF or AMC file that cannot be read. ``line`` is 1-based."""
+
+    def __init__(self, path, line: int | None, message: str):
         self.line = line
-        self.reason = message
-        where = self.path or "<input>"
-        if line is not None:
-            where = f"{where}:{line}"
-        super().__init__(f"{where}: {message}")
+        super().__init__(path, line, message)
+
+    @staticmethod
+    def place(line: int) -> str:
+        return f":{line}"
 
 
-class JmocFormatError(JaxmocError, ValueError):
-    """A ``.jmoc`` file that is not valid. Names the file and the byte offset."""
+class JmocFormatError(_FileError):
+    """A ``.jmoc`` file that is not valid. ``offset`` is the byte offset of the fault."""
 
-    def __init__(self, path: str | os.PathLike | None, offset: int | None, message: str):
-        self.path = None if path is None else os.fspath(path)
+    unnamed = "<bytes>"
+
+    def __init__(self, path, offset: int | None, message: str):
         self.offset = offset
-        self.reason = message
-        where = self.path or "<bytes>"
-        if offset is not None:
-            where = f"{where} at byte {offset}"
-        super().__init__(f"{where}: {message}")
+        super().__init__(path, offset, message)
+
+    @staticmethod
+    def place(offset: int) -> str:
+        return f" at byte {offset}"
 
 
 class InvalidMotionError(JaxmocError, ValueError):

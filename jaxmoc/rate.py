@@ -68,7 +68,12 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_error_c
         end_max = metrics.position_errors(positions, b, cm, list(dec.end_points))["max_cm"]
         ok = (target_distortion is None or d <= target_distortion) and (max_error_cm is None or end_max <= max_error_cm)
         trials.append({"settings": settings, "bytes": len(enc.data), "distortion": d, "end_max_cm": end_max, "ok": ok})
+        nonlocal best
+        if ok and (best is None or len(enc.data) < best[0]):
+            best = (len(enc.data), enc, d, end_max)
         return enc, d, end_max, ok
+
+    best: tuple | None = None  # (bytes, encoded, distortion, end max cm) of the smallest file that met the targets
 
     def meets(d, end_max, slack=1.0):
         return ((target_distortion is None or d <= slack * target_distortion)
@@ -82,7 +87,6 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_error_c
     fallback = [] if "end_joints" in fixed else [p for p in ("leaves", "dense") if p not in presets]
     n_dof = 3 * (motion.skeleton.num_joints - 1)
     k_list = [base.geodesics] if "geodesics" in fixed else _k_candidates(motion, positions, n_dof, target_distortion)
-    best: tuple | None = None
     from .codec import end_points_for
 
     while presets:
@@ -97,8 +101,6 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_error_c
             enc, d, end_max, ok = trial(settings)
             if meets(d, end_max, 0.85) or (k == preset_ks[-1] and ok):
                 feasible_k.append(k)
-                if ok and (best is None or len(enc.data) < best[0]):
-                    best = (len(enc.data), enc, d, end_max)
                 nxt = preset_ks.index(k) + 1
                 if nxt < len(preset_ks):
                     feasible_k.append(preset_ks[nxt])
@@ -114,13 +116,8 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_error_c
                     scale = math.exp(mid)
                     steps = {f: getattr(CodecSettings(), f) * scale for f in FINE if f not in fixed}
                     settings = dataclasses.replace(base, geodesics=k, end_joints=preset, drop_levels=drop, **steps)
-                    enc, d, end_max, ok = trial(settings)
-                    if ok:
-                        low = mid
-                        if best is None or len(enc.data) < best[0]:
-                            best = (len(enc.data), enc, d, end_max)
-                    else:
-                        high = mid
+                    ok = trial(settings)[3]
+                    low, high = (mid, high) if ok else (low, mid)
     if best is None:
         raise JaxmocError(
             f"no settings tried reach distortion {target_distortion} / end-joint error {max_error_cm} cm on this clip "

@@ -15,7 +15,7 @@ from conftest import ROOT
 
 
 def run(*args, env=None):
-    e = dict(os.environ, JAXMOC_CACHE=str(ROOT / ".jax_cache"))
+    e = dict(os.environ, JAXMOC_CACHE=os.environ.get("JAXMOC_CACHE", str(ROOT / ".jax_cache")))
     return subprocess.run([sys.executable, "-m", "jaxmoc", *map(str, args)], capture_output=True, text=True, env=e)
 
 

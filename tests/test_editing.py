@@ -9,7 +9,7 @@ from jaxmoc.codec import CodecSettings, encode, read
 from jaxmoc.ik import IKOptions
 from jaxmoc.metrics import foot_skate
 
-IK = IKOptions(key_steps=10, refine_steps=10)  # as in test_codec: the same compiled solve
+IK = IKOptions(key_steps=20, refine_steps=20)  # as in test_codec and test_ik: the same compiled solve
 
 
 @pytest.fixture(scope="module")

@@ -147,7 +147,8 @@ def test_fk_vmap_jit_and_grad(load_data):
         return jnp.sum(kin.positions(root[0], quat.exp(rotvecs)) ** 2)
 
     v = quat.log(rot[0])
-    g = jax.grad(loss)(v)
+    loss = jax.jit(loss)
+    g = jax.jit(jax.grad(loss))(v)
     assert np.all(np.isfinite(np.asarray(g))) and np.any(np.asarray(g) != 0)
     # directional derivative against central differences (float32: loose)
     d = jnp.asarray(np.random.default_rng(0).normal(size=v.shape), jnp.float32) * 1e-2

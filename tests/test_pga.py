@@ -97,12 +97,13 @@ def test_gradients_match_finite_differences(walk_model):
     target = jnp.asarray(m.rotations[::50, 1:], jnp.float32)
     t = model.encode(target) * 1.1
 
+    @eqx.filter_jit
     def loss(model, t):
         return jnp.sum(jnp.square(model.tangent(model.decode(t)) - model.tangent(target)))
 
     for form in ("sum", "product"):
         mod = model.with_form(form)
-        g_model, g_t = eqx.filter_grad(loss)(mod, t), jax.grad(loss, argnums=1)(mod, t)
+        g_model, g_t = eqx.filter_jit(eqx.filter_grad(loss))(mod, t), eqx.filter_jit(jax.grad(loss, argnums=1))(mod, t)
         for leaf in (g_model.mean, g_model.geodesics, g_t):
             assert np.all(np.isfinite(np.asarray(leaf)))
         for name, direction in [("t", None), ("geodesics", None), ("mean", None)]:

@@ -98,12 +98,12 @@ def test_quantized_pyramid_error_is_bounded_by_the_step_and_codes_rebuild_it():
     y = synthesize(p)
     # closed-loop prediction: each sample's error is its own rounding, never accumulated
     assert float(np.max(np.abs(y - x))) <= step / 2 + 1e-9
-    rebuilt = from_codes(coarse_codes, detail_codes, 333, "euclidean", step, step)
-    np.testing.assert_allclose(np.asarray(synthesize(rebuilt)), np.asarray(y), atol=1e-5)
+    rebuilt = jax.jit(lambda c, d: synthesize(from_codes(c, d, 333, "euclidean", step, step)))(coarse_codes, detail_codes)
+    np.testing.assert_allclose(np.asarray(rebuilt), np.asarray(y), atol=1e-5)
     q = quat.make_continuous(random_quaternion_walk(333, 0.05, xp=np))
     pq, (cq, dq) = analyze(q, 6, "quaternion", coarse_step=1e-3, detail_step=1e-3, drop=1)
     assert dq[-1] is None and all(c is not None for c in dq[:-1])
-    rebuilt_q = synthesize(from_codes(cq, dq, 333, "quaternion", 1e-3, 1e-3))
+    rebuilt_q = jax.jit(lambda c, d: synthesize(from_codes(c, d, 333, "quaternion", 1e-3, 1e-3)))(cq, dq)
     assert float(jnp.max(quat.geodesic_distance(rebuilt_q, synthesize(pq)))) < 1e-5
 
 
