@@ -70,22 +70,28 @@ def test_corrupt_jmoc_fails_cleanly(compressed):
 
 
 def test_eval_json_has_every_field(compressed):
-    r = run("eval", jaxmoc.sample_path("run"), "--json", "-k", 8, "--drop-levels", 1)
+    # the same skeleton and settings as the compress fixture: the compiled solve comes from the cache
+    r = run("eval", jaxmoc.sample_path("walk"), "--json", "-k", 12, "--drop-levels", 3, "--step", 2)
     assert r.returncode == 0, r.stderr
     row = json.loads(r.stdout.strip().splitlines()[-1])
     for key in ("file", "frames", "joints", "channels", "geodesics", "raw_bytes", "compressed_bytes", "ratio",
                 "bits_per_frame", "distortion", "mean_error_cm", "max_error_cm", "end_joint_max_error_cm",
                 "jitter_cm", "decode_ms_per_frame", "compile_s", "encode_s", "foot_skate_cm_per_s"):
         assert key in row, key
-    assert row["frames"] == 141 and row["ratio"] == pytest.approx(row["raw_bytes"] / row["compressed_bytes"])
+    assert row["frames"] == 1247 and row["ratio"] == pytest.approx(row["raw_bytes"] / row["compressed_bytes"])
     assert 0 < row["distortion"] < 20 and np.isfinite(row["decode_ms_per_frame"])
 
 
-def test_edit_pin_feet(compressed):
+def test_edit_offset_root(compressed):
+    """The edit verb end to end (pinning itself is tested in-process in test_editing)."""
     folder, jmoc = compressed
-    out = folder / "pinned.jmoc"
-    r = run("edit", jmoc, out, "--pin-feet")
+    out = folder / "moved.bvh"
+    r = run("edit", jmoc, out, "--offset-root", 0, 0, 50, "--frames", 0, 1247, "--blend", 0)
     assert r.returncode == 0, r.stderr
-    assert jaxmoc.decompress(out.read_bytes()).num_frames == 1247
-    r = run("edit", jmoc, out, "--pin-feet")
+    plain = jaxmoc.load(jaxmoc.sample_path("walk"))
+    moved = jaxmoc.load(out)
+    assert moved.num_frames == 1247
+    shift = (moved.root_positions - plain.root_positions).mean(axis=0) * plain.skeleton.cm_per_unit
+    np.testing.assert_allclose(shift, [0, 0, 50], atol=2.0)
+    r = run("edit", jmoc, out, "--offset-root", 0, 0, 50)
     assert r.returncode == 2 and "--force" in r.stderr
