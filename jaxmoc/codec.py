@@ -436,8 +436,11 @@ def read(data: bytes, path=None) -> Stored:
                   translations, meta)
 
 
-def reconstruct(stored: Stored, ik_options: IKOptions | None = None) -> tuple[Motion, IKResult]:
-    """IK from stored (or edited) trajectories to a :class:`Motion` in the source's layout."""
+def reconstruct(stored: Stored, ik_options: IKOptions | None = None, t0=None) -> tuple[Motion, IKResult]:
+    """IK from stored (or edited) trajectories to a :class:`Motion` in the source's layout.
+
+    ``t0`` (``(T, k')``, ``k' <= k``) starts every frame there instead of coarse to fine.
+    """
     skeleton = stored.skeleton
     k = stored.model.k
     options = IKOptions(**stored.meta["ik"]) if ik_options is None else ik_options
@@ -446,9 +449,13 @@ def reconstruct(stored: Stored, ik_options: IKOptions | None = None) -> tuple[Mo
         translations = np.array(stored.translations)
         translations[:, 0] = stored.root_positions
     kin = Kinematics.from_skeleton(skeleton)
-    result = solve_ik(stored.model.padded(_geodesic_bucket(k)), kin, stored.end_points, stored.root_positions,
+    bucket = _geodesic_bucket(k)
+    if t0 is not None:
+        t0 = jnp.pad(jnp.asarray(t0, jnp.float32), ((0, 0), (0, bucket - t0.shape[1])))
+    result = solve_ik(stored.model.padded(bucket), kin, stored.end_points, stored.root_positions,
                       stored.chain_rotations, stored.targets, height=skeleton.height(), fixed_joints=stored.chain,
-                      options=options, translations=None if translations is None else jnp.asarray(translations, jnp.float32))
+                      options=options, t0=t0,
+                      translations=None if translations is None else jnp.asarray(translations, jnp.float32))
     rotations = quat.make_continuous(quat.normalize(np.asarray(result.rotations, np.float64)), axis=0)
     motion = Motion(skeleton, stored.frame_time, stored.root_positions, rotations, translations)
     # what the source format can hold is what the decoder returns (and what metrics measure)

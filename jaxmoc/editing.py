@@ -149,8 +149,8 @@ def apply(stored: Stored) -> Motion:
         return reconstruct(stored)[0]
     # Frames the edit left alone decode from the targets as read, so they come out exactly as before
     # (an edited key frame would otherwise change the interpolated start of its neighbours).
-    motion, _ = reconstruct(dataclasses.replace(stored, targets=stored.original_targets, edited=None,
-                                                original_targets=None))
+    motion, plain = reconstruct(dataclasses.replace(stored, targets=stored.original_targets, edited=None,
+                                                    original_targets=None))
     frames = np.nonzero(stored.edited.any(axis=1))[0]
     columns = np.nonzero(stored.edited.any(axis=0))[0]
     sub = dataclasses.replace(
@@ -158,7 +158,11 @@ def apply(stored: Stored) -> Motion:
         chain_rotations=stored.chain_rotations[frames], targets=stored.targets[frames],
         translations=None if stored.translations is None else stored.translations[frames], edited=None,
         original_targets=None)
-    local, _ = reconstruct(sub)
+    # Edited frames start from their unedited solution (the freed joints at 0): edited frames need
+    # not be contiguous, so a coarse-to-fine start across them would interpolate over gaps.
+    options = settings_of(stored.meta).ik
+    options = dataclasses.replace(options, max_steps=options.key_steps)
+    local, _ = reconstruct(sub, options, t0=plain.t[frames])
     rotations = np.array(motion.rotations)
     rotations[frames] = local.rotations
     return motion.replace(rotations=rotations)
