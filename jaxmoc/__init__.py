@@ -5,6 +5,7 @@ trajectories through multiscale pyramids, and decoding by batched inverse kinema
 coordinates.
 """
 
+from .cli import enable_compilation_cache
 from .codec import CodecSettings, compress, decompress
 from .errors import InvalidMotionError, JaxmocError, JmocFormatError, MotionFormatError
 from .evaluation import evaluate
@@ -26,6 +27,7 @@ __all__ = [
     "CodecSettings",
     "compress",
     "decompress",
+    "enable_compilation_cache",
     "evaluate",
     "InvalidMotionError",
     "JaxmocError",

@@ -30,7 +30,7 @@ import optimistix as optx
 from .kinematics import Kinematics
 from .pga import PoseModel
 
-__all__ = ["IKOptions", "IKResult", "solve_ik", "CONVERGED", "MAX_STEPS", "NONFINITE", "INVALID_TARGET", "STATUS_NAMES"]
+__all__ = ["IKOptions", "IKResult", "solve_ik", "end_point_residual", "CONVERGED", "MAX_STEPS", "NONFINITE", "INVALID_TARGET", "STATUS_NAMES"]
 
 CONVERGED, MAX_STEPS, NONFINITE, INVALID_TARGET = 0, 1, 2, 3
 STATUS_NAMES = {CONVERGED: "converged", MAX_STEPS: "max steps", NONFINITE: "non-finite", INVALID_TARGET: "invalid target"}
@@ -92,18 +92,27 @@ class IKResult(eqx.Module):
     steps: jax.Array
 
 
-def _residual_fn(model: PoseModel, kin: Kinematics, end_points: tuple[int, ...], fixed_joints, scale, prior):
-    points = np.asarray(end_points)
-    sigma = jnp.sqrt(jnp.maximum(model.variances, 1e-12))
+def end_point_residual(t, model: PoseModel, kin: Kinematics, end_points: tuple[int, ...], fixed_joints, scale: float,
+                       prior: float, root_p, root_q, target, translations=None) -> jax.Array:
+    """The IK residual of one frame, ``(3E,)`` (plus ``(k,)`` prior terms when ``prior > 0``).
 
+    ``(FK(root_p, p(t))_e - target_e) / scale`` for the end points ``e``, then ``prior * t / sigma``
+    (``sigma`` the PGA standard deviations). ``root_q`` is ``(F, 4)``, the rotations of ``fixed_joints``.
+    """
+    rotations = model.full_rotations(t, root_q, fixed_joints)
+    positions = kin.positions(root_p, rotations, translations)[np.asarray(end_points)]
+    r = ((positions - target) / scale).reshape(-1)
+    if prior:
+        sigma = jnp.sqrt(jnp.maximum(model.variances, 1e-12))
+        r = jnp.concatenate([r, prior * t / sigma])
+    return r
+
+
+def _residual_fn(model: PoseModel, kin: Kinematics, end_points: tuple[int, ...], fixed_joints, scale, prior):
     def residual(t, args):
         root_p, root_q, target, translations = args
-        rotations = model.full_rotations(t, root_q, fixed_joints)
-        positions = kin.positions(root_p, rotations, translations)[points]
-        r = ((positions - target) / scale).reshape(-1)
-        if prior:
-            r = jnp.concatenate([r, prior * t / sigma])
-        return r
+        return end_point_residual(t, model, kin, end_points, fixed_joints, scale, prior, root_p, root_q, target,
+                                  translations)
 
     return residual
 

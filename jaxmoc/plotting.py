@@ -1,8 +1,8 @@
 """Pictures (matplotlib, the ``plot`` extra): skeletons, trajectories, rate-distortion, per-joint error.
 
 Every helper takes arrays or motions and returns the matplotlib ``Figure``; ``path`` writes it (PNG
-or anything matplotlib saves) atomically, refusing to overwrite unless ``force``. The Agg backend
-is used, so they work headless.
+or anything matplotlib saves) atomically, refusing to overwrite unless ``force``. Outside a Jupyter
+kernel the Agg backend is used, so they work headless; a notebook keeps its own (inline) backend.
 """
 
 from __future__ import annotations
@@ -22,9 +22,12 @@ PAPER_POINTS = [("paper: slow walk", 5.1, 182), ("paper: varied", 7.1, 118), ("p
 
 def _plt():
     try:
+        import sys
+
         import matplotlib
 
-        matplotlib.use("Agg")
+        if "ipykernel" not in sys.modules:  # a notebook keeps its inline backend; elsewhere, headless
+            matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:  # pragma: no cover
         raise JaxmocError("plotting needs matplotlib: pip install 'jaxmoc[plot]'") from None
@@ -86,10 +89,16 @@ def joint_error_figure(original, decoded, names, cm_per_unit=1.0, path=None, for
     return _save(fig, path, force)
 
 
-def rate_distortion_points(motion, geodesics=(6, 8, 12, 16), scales=(1.0, 3.0, 8.0), drop_levels=3):
-    """Real round trips over a grid of settings: list of dicts (ratio, distortion, max end error cm)."""
+def rate_distortion_points(motion, geodesics=(6, 8, 12, 16), scales=(1.0, 3.0, 8.0), drop_levels=3, ik=None):
+    """Real round trips over a grid of settings: list of dicts (ratio, distortion, max end error cm).
+
+    Quantization steps are ``0.5 * scale`` cm (and degrees); ``ik`` (an :class:`~jaxmoc.ik.IKOptions`)
+    defaults to 10 key and 10 refinement steps, one compiled solve per k.
+    """
     from .codec import CodecSettings, decode, encode
     from .ik import IKOptions
+
+    ik = IKOptions(key_steps=10, refine_steps=10) if ik is None else ik
     from .kinematics import motion_global_positions
     from .metrics import compression_ratio, distortion, position_errors
 
@@ -98,7 +107,7 @@ def rate_distortion_points(motion, geodesics=(6, 8, 12, 16), scales=(1.0, 3.0, 8
     for k in geodesics:
         for s in scales:
             settings = CodecSettings(geodesics=k, drop_levels=drop_levels, position_step_cm=0.5 * s, root_step_cm=0.5 * s,
-                                     rotation_step_deg=0.5 * s, ik=IKOptions(key_steps=10, refine_steps=10))
+                                     rotation_step_deg=0.5 * s, ik=ik)
             enc = encode(motion, settings)
             dec = decode(enc.data)
             b = np.asarray(motion_global_positions(dec.motion))

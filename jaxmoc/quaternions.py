@@ -269,10 +269,18 @@ def euler_track(q: np.ndarray, axes: str) -> np.ndarray:
         alt = angles + np.array([np.pi, 0.0, np.pi])
         alt[:, 1] = np.pi - angles[:, 1]
         candidates.append(alt)
-    two_pi = 2.0 * np.pi
-    out = np.empty_like(angles)
-    out[0] = angles[0]
-    for i in range(1, len(angles)):
-        options = [c[i] + two_pi * np.round((out[i - 1] - c[i]) / two_pi) for c in candidates]
-        out[i] = min(options, key=lambda o: float(np.sum((o - out[i - 1]) ** 2)))
+    # Frame i keeps the candidate nearest (up to 2 pi per angle) to what frame i - 1 kept; only
+    # that choice is sequential, so it runs over precomputed distances, then one unwrap.
+    stacked = np.stack(candidates)  # (C, T, 3)
+    step = stacked[:, None, 1:] - stacked[None, :, :-1]  # (C now, C before, T - 1, 3)
+    wrapped = step - 2.0 * np.pi * np.round(step / (2.0 * np.pi))
+    best = np.argmin(np.sum(wrapped**2, axis=-1), axis=0)  # (C before, T - 1): the choice given the last
+    chosen = np.zeros(len(angles), np.int64)
+    previous = 0
+    for i, row in enumerate(best.T.tolist(), start=1):
+        previous = row[previous]
+        chosen[i] = previous
+    picked = stacked[chosen, np.arange(len(angles))]
+    out = picked[:1] + np.concatenate([np.zeros((1, 3)), np.cumsum(
+        wrapped[chosen[1:], chosen[:-1], np.arange(len(angles) - 1)], axis=0)])
     return out[:, [full.index(a) for a in axes]]

@@ -55,3 +55,16 @@ def load_data():
         return cache[key]
 
     return load
+
+
+def pytest_collection_modifyitems(config, items):
+    """The notebooks run last, and with pytest-xdist each test file stays on one worker.
+
+    Under ``-n 2 --dist loadgroup`` a module's fixtures (and the executables they compile) are built
+    once; the research tests and the notebooks share a worker, so the notebooks find what the tests
+    compiled in the persistent cache.
+    """
+    items.sort(key=lambda item: item.path.name == "test_notebooks.py")
+    for item in items:
+        name = item.path.name
+        item.add_marker(pytest.mark.xdist_group("research" if name in ("test_research.py", "test_notebooks.py") else name))

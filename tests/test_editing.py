@@ -1,4 +1,4 @@
-"""Editing through stored trajectories: a moved hand lands, the rest stays, feet can be pinned."""
+"""Editing through stored trajectories: moved hands land, the rest stays, feet can be pinned."""
 
 import numpy as np
 import pytest
@@ -19,21 +19,25 @@ def walk(load_data):
     return m, stored, editing.apply(stored)
 
 
-def test_moved_hand_lands_and_the_rest_is_unchanged(walk):
+def test_moved_hands_land_and_the_rest_is_unchanged(walk):
     m, stored, before = walk
     cm = m.skeleton.cm_per_unit
-    offset = np.array([0.0, 4.0, 3.0]) / cm  # 4 cm up, 3 cm forward
-    edited = editing.move_end_joint(stored, "LeftWrist", offset, frames=(100, 200), blend=20)
+    # both hands: the edit frees as many joints as pinning both feet, so both share one compiled solve
+    offsets = {"LeftWrist": np.array([0.0, 4.0, 3.0]) / cm, "RightWrist": np.array([0.0, -3.0, 2.0]) / cm}
+    edited = stored
+    for name, offset in offsets.items():
+        edited = editing.move_end_joint(edited, name, offset, frames=(100, 200), blend=20)
     after = editing.apply(edited)
-    hand = m.skeleton.point_names.index("LeftWrist")
     pa, pb = jaxmoc.global_positions(after), jaxmoc.global_positions(before)
-    target = edited.targets[:, list(stored.end_points).index(hand)]
     inside = slice(100, 200)
-    # in the range the hand is where it was asked to be (IK tolerance: a millimetre on average)
-    miss = np.linalg.norm(pa[inside, hand] - target[inside], axis=-1) * cm
-    assert miss.mean() < 0.1 and miss.max() < 0.5
-    moved = (pa[inside, hand] - pb[inside, hand]).mean(axis=0)
-    np.testing.assert_allclose(moved, offset, atol=0.1 * np.linalg.norm(offset))
+    for name, offset in offsets.items():
+        hand = m.skeleton.point_names.index(name)
+        target = edited.targets[:, list(stored.end_points).index(hand)]
+        # in the range the hand is where it was asked to be (IK tolerance: a millimetre on average)
+        miss = np.linalg.norm(pa[inside, hand] - target[inside], axis=-1) * cm
+        assert miss.mean() < 0.1 and miss.max() < 0.5, name
+        moved = (pa[inside, hand] - pb[inside, hand]).mean(axis=0)
+        np.testing.assert_allclose(moved, offset, atol=0.1 * np.linalg.norm(offset))
     # outside the blend window nothing changes; bone lengths hold everywhere
     outside = np.r_[0:80, 220:300]
     assert np.abs(pa[outside] - pb[outside]).max() < 1e-4 * m.skeleton.height()

@@ -1,6 +1,5 @@
-"""IK in geodesic coordinates on a real clip: exact targets, real targets, bad targets, gradients."""
+"""IK in geodesic coordinates on a real clip: exact targets, real targets, bad targets (gradients: test_research)."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -78,23 +77,3 @@ def test_unreachable_and_nan_targets_get_their_status(setup):
     others = np.setdiff1d(np.arange(len(status)), [10, 21, 30])
     np.testing.assert_allclose(np.asarray(result.t)[others], np.asarray(clean.t)[others], atol=1e-5)
     assert np.all(np.isfinite(np.asarray(result.t)))
-
-
-def test_solution_is_differentiable_through_the_implicit_adjoint(setup):
-    m, model, kin, ends, positions = setup
-    frames = slice(100, 108)
-    targets = jnp.asarray(positions[frames][:, list(ends)], jnp.float32)
-    root_p = jnp.asarray(m.root_positions[frames], jnp.float32)
-    root_q = jnp.asarray(m.rotations[frames, 0], jnp.float32)
-    options = IKOptions(stride=1, max_steps=20, chunk=256)  # the module's compiled forward solve
-    weights = jnp.asarray(np.random.default_rng(0).normal(size=(8, model.k)), jnp.float32)
-
-    def loss(targets):
-        r = solve_ik(model, kin, ends, root_p, root_q, targets, height=m.skeleton.height(), options=options)
-        return jnp.sum(r.t * weights)
-
-    g = jax.grad(loss)(targets)
-    assert np.all(np.isfinite(np.asarray(g))) and float(jnp.max(jnp.abs(g))) > 0
-    d = jnp.asarray(np.random.default_rng(1).normal(size=targets.shape), jnp.float32) * 0.02
-    fd = (loss(targets + d) - loss(targets - d)) / 2
-    np.testing.assert_allclose(float(jnp.vdot(g, d)), float(fd), rtol=0.1, atol=1e-3)
