@@ -34,7 +34,8 @@ from .kinematics import Kinematics
 from .pga import PoseModel
 
 __all__ = ["DecodeProblem", "ModelParameters", "SolveOptions", "parameters_of", "with_parameters",
-           "distortion_and_gradient", "start_coordinates", "training_problem", "TrainingLog", "train"]
+           "distortion_and_gradient", "start_coordinates", "training_problem", "moved", "norm", "TrainingLog",
+           "train"]
 
 
 class DecodeProblem(eqx.Module):
@@ -274,11 +275,13 @@ class TrainingLog:
     rejected: int = 0
 
 
-def _axpy(a, x: ModelParameters, y: ModelParameters) -> ModelParameters:
-    return jax.tree.map(lambda u, v: a * u + v, x, y)
+def moved(params: ModelParameters, direction: ModelParameters, length: float) -> ModelParameters:
+    """``params + length * direction`` (a step in parameter space, e.g. for finite differences)."""
+    return jax.tree.map(lambda p, d: p + length * d, params, direction)
 
 
-def _norm(x: ModelParameters) -> float:
+def norm(x: ModelParameters) -> float:
+    """The Euclidean norm of all parameters together."""
     return float(jnp.sqrt(sum(jnp.sum(u * u) for u in jax.tree.leaves(x))))
 
 
@@ -296,9 +299,9 @@ def train(model: PoseModel, problem: DecodeProblem, t0, steps: int = 10, step_si
     (d, (t, _)), (grad, _) = distortion_and_gradient(parameters_of(model), model, problem, t0, options)
     log.distortions.append(float(d))
     for _ in range(steps):
-        scale = -1.0 / max(_norm(grad), 1e-12)
+        scale = -1.0 / max(norm(grad), 1e-12)
         for _ in range(7):
-            trial = with_parameters(model, _axpy(step_size * scale, grad, parameters_of(model)))
+            trial = with_parameters(model, moved(parameters_of(model), grad, step_size * scale))
             (d, (t_trial, _)), (grad_trial, _) = distortion_and_gradient(parameters_of(trial), trial, problem, t,
                                                                          options)
             if float(d) < log.distortions[-1]:

@@ -64,12 +64,12 @@ def test_decode_converges_and_distortion_is_the_metric(walk):
 def test_model_gradient_matches_finite_differences(walk):
     _, model, problem, t, d, _, (grad, _) = walk
     params = research.parameters_of(model)
-    norm = np.sqrt(_dot(grad, grad))
+    norm = research.norm(grad)
     steepest = jax.tree.map(lambda g: g / norm, grad)
     for direction, rtol in ((steepest, 0.05), (_unit(params, np.random.default_rng(0)), 0.1)):
         eps = 1e-2
-        plus = _distortion(model, research._axpy(eps, direction, params), problem, t)
-        minus = _distortion(model, research._axpy(-eps, direction, params), problem, t)
+        plus = _distortion(model, research.moved(params, direction, eps), problem, t)
+        minus = _distortion(model, research.moved(params, direction, -eps), problem, t)
         fd = (plus - minus) / (2 * eps)
         assert fd == pytest.approx(_dot(grad, direction), rel=rtol, abs=0.02 * norm)
     assert norm > 1.0  # the plain PGA basis is not a stationary point of the decoded distortion
