@@ -338,6 +338,14 @@ class Stored:
     edited: np.ndarray | None = None  # (T, E) bool: targets an edit changed (see jaxmoc.editing)
     original_targets: np.ndarray | None = None  # the targets as read, kept by the first edit
 
+    def fk_translations(self) -> np.ndarray | None:
+        """``(T, J, 3)`` local translations for FK (the root's entry is its position), or None."""
+        if self.translations is None:
+            return None
+        translations = np.array(self.translations)
+        translations[:, 0] = self.root_positions
+        return translations
+
 
 def read(data: bytes, path=None) -> Stored:
     """Parse and validate ``.jmoc`` bytes and rebuild every stored trajectory (no IK yet)."""
@@ -444,10 +452,7 @@ def reconstruct(stored: Stored, ik_options: IKOptions | None = None, t0=None) ->
     skeleton = stored.skeleton
     k = stored.model.k
     options = IKOptions(**stored.meta["ik"]) if ik_options is None else ik_options
-    translations = None
-    if stored.translations is not None:
-        translations = np.array(stored.translations)
-        translations[:, 0] = stored.root_positions
+    translations = stored.fk_translations()
     kin = Kinematics.from_skeleton(skeleton)
     bucket = _geodesic_bucket(k)
     if t0 is not None:

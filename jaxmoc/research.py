@@ -23,13 +23,11 @@ import dataclasses
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import lineax as lx
 import numpy as np
-import optimistix as optx
 
 from . import quaternions as quat
 from .codec import Stored
-from .ik import end_point_residual
+from .ik import CONVERGED, IKOptions, _solve_chunk, end_point_residual
 from .kinematics import Kinematics
 from .pga import PoseModel
 
@@ -72,10 +70,8 @@ class DecodeProblem(eqx.Module):
             frames: optional frame indices to keep (a training subset; one compiled solve per count).
         """
         frames = np.arange(stored.root_positions.shape[0]) if frames is None else np.asarray(frames)
-        translations = None
-        if stored.translations is not None:
-            translations = np.array(stored.translations)
-            translations[:, 0] = stored.root_positions
+        translations = stored.fk_translations()
+        if translations is not None:
             translations = jnp.asarray(translations[frames], jnp.float32)
         reference = np.asarray(reference)
         if reference.shape[0] != stored.root_positions.shape[0]:
@@ -141,21 +137,12 @@ def _frame_arrays(problem: DecodeProblem):
 
 
 def _solve(model: PoseModel, problem: DecodeProblem, t0, options: SolveOptions):
-    """The forward solve: vmapped optimistix LM per frame, no derivative (see :func:`_implicit`)."""
-    solver = optx.LevenbergMarquardt(rtol=options.rtol, atol=options.atol, linear_solver=lx.Normal(lx.Cholesky()))
-
-    def residual(t, args):
-        p, q, target, tr = args
-        return end_point_residual(t, model, problem.kinematics, problem.end_points, problem.fixed_joints, problem.scale,
-                                  options.prior, p, q, target, tr)
-
-    def one(start, p, q, target, tr):
-        sol = optx.least_squares(residual, solver, start, args=(p, q, target, tr), max_steps=options.max_steps,
-                                 throw=False, options={"jac": "fwd"})
-        return sol.value, sol.result == optx.RESULTS.successful
-
-    tr_axis = None if problem.translations is None else 0
-    return jax.vmap(one, in_axes=(0, 0, 0, 0, tr_axis))(t0, *_frame_arrays(problem))
+    """The forward solve, the decoder's vmapped LM (no derivative: see :func:`_implicit`)."""
+    t, status, _ = _solve_chunk(model, problem.kinematics, problem.end_points, problem.fixed_joints, problem.scale,
+                                IKOptions(rtol=options.rtol, atol=options.atol, prior=options.prior).solver_fields(),
+                                options.max_steps, t0,
+                                problem.root_positions, problem.fixed_rotations, problem.targets, problem.translations)
+    return t, status == CONVERGED
 
 
 @jax.custom_vjp
