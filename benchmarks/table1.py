@@ -45,12 +45,12 @@ PAPER = [("slow walk (paper)", 6179, 5.1, 182), ("varied, fixed feet (paper)", N
 
 
 def baselines(motion):
-    from jaxmoc.bvh import channel_values
+    from jaxmoc.io.bvh import channel_values
 
     if motion.skeleton.source_format == "asf":
-        from jaxmoc.bvh import _as_bvh_layout
+        from jaxmoc.io.bvh import as_bvh_layout
 
-        motion = _as_bvh_layout(motion)
+        motion = as_bvh_layout(motion)
     values = channel_values(motion)
     raw = values.astype(np.float32).tobytes()
     q = np.round(values / 0.01).astype(np.int64)
@@ -65,8 +65,8 @@ def main(argv=None):
     parser.add_argument("--targets", default="d5.1,d7.1,acl", help="which columns to measure (default all)")
     args = parser.parse_args(argv)
     import jaxmoc
-    from jaxmoc.cli import enable_compilation_cache
-    from jaxmoc.evaluation import evaluate
+    from jaxmoc.cache import enable_compilation_cache
+    from jaxmoc.api import evaluate
 
     enable_compilation_cache()
     clips = [c for c in CLIPS if not args.clips or c[1] in args.clips.split(",")]

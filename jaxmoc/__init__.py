@@ -5,10 +5,10 @@ trajectories through multiscale pyramids, and decoding by batched inverse kinema
 coordinates.
 """
 
-from .cli import enable_compilation_cache
-from .codec import CodecSettings, compress, decompress
+from .api import compress, decompress, evaluate
+from .cache import enable_compilation_cache
+from .codec import CodecSettings
 from .errors import InvalidMotionError, JaxmocError, JmocFormatError, MotionFormatError
-from .evaluation import evaluate
 from .io import load, sample_path, save
 from .kinematics import Kinematics, motion_global_positions
 from .skeleton import Motion, Skeleton

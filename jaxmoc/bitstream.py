@@ -63,43 +63,71 @@ def pack(sections: list[tuple[bytes, bytes]]) -> bytes:
     return bytes(out)
 
 
+_FIXED_HEADER = 8  # magic, version, section count
+_CRC_BYTES = 4
+
+
 def unpack(data: bytes, path=None) -> dict[bytes, tuple[bytes, int]]:
-    """``{tag: (payload, offset of the section)}`` of a container, validating everything."""
-    if len(data) == 0:
+    """``{tag: (payload, offset of the section)}`` of a container, validating everything.
+
+    Every fault raises :class:`JmocFormatError` with ``path`` and the byte offset of the fault:
+    a file too short for the fixed header and checksum, wrong magic, an unsupported version, a
+    checksum mismatch, a section header or stored bytes running past the end, a raw length over
+    ``MAX_SECTION_BYTES``, an unknown compression method, a tag seen twice, a section that does not
+    decompress to exactly its raw length, bytes left after the last section.
+    """
+    data = bytes(data)
+    n = len(data)
+    if n == 0:
         raise JmocFormatError(path, 0, "empty file: not a .jmoc file")
-    if len(data) < 12 or data[:4] != MAGIC:
+    head = min(n, len(MAGIC))
+    if data[:head] != MAGIC[:head]:
         raise JmocFormatError(path, 0, "wrong magic bytes: not a .jmoc file")
+    if n < _FIXED_HEADER + _CRC_BYTES:
+        raise JmocFormatError(path, n, f"truncated: the file ends at byte {n}, inside the "
+                              f"{_FIXED_HEADER + _CRC_BYTES}-byte fixed header and checksum")
     version, count = struct.unpack_from("<HH", data, 4)
     if version != VERSION:
-        raise JmocFormatError(path, 4, f"format version {version} is not supported (this jaxmoc reads {VERSION}); "
-                              "upgrade jaxmoc to read it" if version > VERSION else f"unknown format version {version}")
-    (crc,) = struct.unpack_from("<I", data, len(data) - 4)
-    if zlib.crc32(data[:-4]) != crc:
-        raise JmocFormatError(path, len(data) - 4, "checksum mismatch: the file is corrupt or truncated")
+        if version > VERSION:
+            message = f"format version {version} is not supported (this jaxmoc reads {VERSION}); upgrade jaxmoc to read it"
+        else:
+            message = f"unknown format version {version}"
+        raise JmocFormatError(path, 4, message)
+    end = n - _CRC_BYTES
+    (crc,) = struct.unpack_from("<I", data, end)
+    if zlib.crc32(data[:end]) != crc:
+        raise JmocFormatError(path, end, "checksum mismatch: the file is corrupt or truncated")
     sections: dict[bytes, tuple[bytes, int]] = {}
-    offset = 8
-    end = len(data) - 4
+    offset = _FIXED_HEADER
     for _ in range(count):
         if offset + _SECTION_HEADER.size > end:
-            raise JmocFormatError(path, offset, "truncated section header")
+            raise JmocFormatError(path, offset, f"truncated section header: {end - offset} bytes remain "
+                                  f"before the checksum, a section header takes {_SECTION_HEADER.size}")
         tag, method, stored_len, raw_len = _SECTION_HEADER.unpack_from(data, offset)
         start = offset + _SECTION_HEADER.size
-        if stored_len > end - start or raw_len > MAX_SECTION_BYTES:
-            raise JmocFormatError(path, offset, f"section {tag!r} claims {stored_len} bytes, {end - start} remain")
+        if tag in sections:
+            raise JmocFormatError(path, offset, f"section {tag!r} appears twice")
+        if method != 0 and method not in _compressors():
+            raise JmocFormatError(path, offset + 4, f"section {tag!r}: unknown compression method {method}")
+        if stored_len > end - start:
+            raise JmocFormatError(path, offset + 5, f"section {tag!r} claims {stored_len} stored bytes, "
+                                  f"{end - start} remain")
+        if raw_len > MAX_SECTION_BYTES:
+            raise JmocFormatError(path, offset + 9, f"section {tag!r} claims {raw_len} raw bytes, "
+                                  f"more than the limit of {MAX_SECTION_BYTES}")
         stored = data[start : start + stored_len]
         if method == 0:
             payload = stored
-        elif method in _compressors():
+        else:
             try:
                 payload = _bounded_decompress(method, stored, raw_len)
             except Exception:
                 raise JmocFormatError(path, start, f"section {tag!r} does not decompress") from None
-        else:
-            raise JmocFormatError(path, offset + 4, f"unknown compression method {method}")
+            if payload is None:
+                raise JmocFormatError(path, start, f"section {tag!r}: the compressed stream is incomplete "
+                                      "or has bytes after its end")
         if len(payload) != raw_len:
-            raise JmocFormatError(path, offset, f"section {tag!r} holds {len(payload)} bytes, header says {raw_len}")
-        if tag in sections:
-            raise JmocFormatError(path, offset, f"section {tag!r} appears twice")
+            raise JmocFormatError(path, offset + 9, f"section {tag!r} holds {len(payload)} bytes, header says {raw_len}")
         sections[tag] = (payload, start)
         offset = start + stored_len
     if offset != end:
@@ -107,17 +135,26 @@ def unpack(data: bytes, path=None) -> dict[bytes, tuple[bytes, int]]:
     return sections
 
 
-def _bounded_decompress(method: int, stored: bytes, raw_len: int) -> bytes:
-    """Decompress at most ``raw_len + 1`` bytes, so a forged header cannot make us allocate more."""
+def _bounded_decompress(method: int, stored: bytes, raw_len: int) -> bytes | None:
+    """Decompress at most ``raw_len + 1`` bytes, so a forged header cannot make us allocate more.
+
+    ``None`` when the stream stops short of its end marker or has bytes after it (only checked
+    when the output fits ``raw_len``; a longer output is refused by its length).
+    """
     if method == 1:
         d = zlib.decompressobj()
         out = d.decompress(stored, raw_len + 1)
+        tail = d.unused_data or d.unconsumed_tail
     elif method == 2:
         d = lzma.LZMADecompressor(format=lzma.FORMAT_RAW, filters=_LZMA_FILTERS)
         out = d.decompress(stored, max_length=raw_len + 1)
+        tail = d.unused_data
     else:
         d = bz2.BZ2Decompressor()
         out = d.decompress(stored, max_length=raw_len + 1)
+        tail = d.unused_data
+    if len(out) <= raw_len and (not d.eof or tail):
+        return None
     return out
 
 
@@ -135,25 +172,39 @@ def encode_varints(values: np.ndarray) -> bytes:
 
 
 def decode_varints(data: bytes, count: int, path=None, offset: int = 0) -> np.ndarray:
-    """Exactly ``count`` integers from zigzag LEB128 ``data`` (all of it must be used)."""
+    """Exactly ``count`` integers from zigzag LEB128 ``data`` (all of it must be used).
+
+    ``offset`` is where ``data`` starts in the file, so errors name file offsets. Refused with
+    :class:`JmocFormatError`: a count the bytes cannot hold (checked before allocating), a varint
+    running past the end, one over 64 bits (more than 10 bytes, or a 10th byte above 1), and
+    bytes left over after ``count`` integers.
+    """
+    count = int(count)
+    n = len(data)
+    if count < 0:
+        raise JmocFormatError(path, offset, f"negative integer count {count}")
+    if count > n:
+        raise JmocFormatError(path, offset, f"integer stream of {n} bytes cannot hold {count} values")
     out = np.empty(count, np.int64)
     i = 0
     pos = 0
-    n = len(data)
     while i < count:
+        start = pos
         shift = 0
         x = 0
         while True:
             if pos >= n:
-                raise JmocFormatError(path, offset + pos, f"integer stream ends after {i} of {count} values")
+                raise JmocFormatError(path, offset + pos, f"integer stream ends inside value {i} of {count} "
+                                      f"(it starts at byte {offset + start})")
             b = data[pos]
+            if shift == 63 and b > 1:
+                raise JmocFormatError(path, offset + pos, f"malformed integer {i} in stream: more than 64 bits "
+                                      f"(it starts at byte {offset + start})")
             pos += 1
             x |= (b & 0x7F) << shift
             if b < 0x80:
                 break
             shift += 7
-            if shift > 63:
-                raise JmocFormatError(path, offset + pos, "malformed integer in stream")
         out[i] = (x >> 1) ^ -(x & 1)
         i += 1
     if pos != n:

@@ -1,35 +1,101 @@
 """The ``jaxmoc`` command line: a thin shell over the library.
 
-Every error jaxmoc raises on purpose is printed as one line on stderr with exit status 2; no
-traceback, and no output file is left half-written.
+Every error is printed as one line ``jaxmoc: error: ...`` on stderr naming the file, with exit
+status 2 and no traceback. Every check of the paths (inputs readable, outputs writable, with the
+right suffix, not an input, not overwritten without ``--force``) is made before any work, so that a
+bad path fails at once and no output is left behind.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
+import re
 import sys
 import time
 from pathlib import Path
 
+from .cache import enable_compilation_cache
 from .errors import JaxmocError
 
 __all__ = ["main"]
 
+#: What each verb writes: the output suffixes it accepts.
+_WRITES = {
+    "compress": (".jmoc",),
+    "decompress": (".bvh", ".amc"),
+    "edit": (".jmoc", ".bvh", ".amc"),
+    "eval --plot": (".png",),
+}
 
-def enable_compilation_cache() -> str:
-    """Turn on JAX's persistent compilation cache (``$JAXMOC_CACHE``, else ``~/.cache/jaxmoc/xla``).
 
-    The IK solve takes seconds to compile; cached, later runs only trace it.
+def _input(path) -> Path:
+    """An input path that exists and is a readable regular file."""
+    from .io import check_input
+
+    check_input(path)
+    return Path(path)
+
+
+def _exists_error(path) -> JaxmocError:
+    return JaxmocError(f"{path}: file exists; pass --force to overwrite it")
+
+
+def _output(path, force: bool, inputs=(), verb: str | None = None) -> Path:
+    """Every check of an output path that can be made before the work.
+
+    Its folder exists and is writable, it is not a directory, not one of ``inputs``, ends in a
+    suffix that ``verb`` writes, and does not exist unless ``force``; an ``.amc`` output brings
+    the ``.asf`` written beside it, checked the same way.
     """
-    import jax
+    from .io import check_output
 
-    path = os.environ.get("JAXMOC_CACHE") or str(Path.home() / ".cache" / "jaxmoc" / "xla")
-    jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    path = Path(path)
+    inputs = tuple(p for p in inputs if p is not None)
+    check_output(path, force=True, inputs=inputs)
+    if verb is not None and path.suffix.lower() not in _WRITES[verb]:
+        allowed = _WRITES[verb]
+        names = allowed[0] if len(allowed) == 1 else ", ".join(allowed[:-1]) + " or " + allowed[-1]
+        raise JaxmocError(f"{path}: {verb} writes {names} files; the output must end in {names}")
+    if os.path.lexists(path) and not force:
+        raise _exists_error(path)
+    if verb is not None and path.suffix.lower() == ".amc":
+        _output(path.with_suffix(".asf"), force, inputs)
     return path
+
+
+def _load(path, skeleton):
+    from .io import load
+
+    return load(path, skeleton)
+
+
+_API_WORDS = [
+    (re.compile(r"pass force=True \(CLI: --force\)"), "pass --force"),
+    (re.compile(r"force=True"), "--force"),
+    (re.compile(r"\bskeleton=(?:'([^']*)'|\"([^\"]*)\")"), lambda m: f"--skeleton {m.group(1) or m.group(2)}"),
+]
+
+
+def _cli_wording(message: str) -> str:
+    """A library message in the words of the command line (``--skeleton S.asf``, ``--force``)."""
+    for pattern, words in _API_WORDS:
+        message = pattern.sub(words, message)
+    return re.sub(r"\s*[\r\n]+\s*", " ", message).strip()  # one line
+
+
+def _os_error(e: OSError) -> str:
+    """``PATH: strerror`` for an OSError (a temporary ``.NAME.xxx.part`` file is named as NAME)."""
+    name = e.filename if e.filename is not None else e.filename2
+    reason = e.strerror or str(e) or type(e).__name__
+    if name is None:
+        return reason
+    name = os.fsdecode(name) if isinstance(name, (bytes, os.PathLike)) else str(name)
+    part = re.fullmatch(r"\.(.+)\.[^.]+\.part", os.path.basename(name))
+    if part:
+        name = os.path.join(os.path.dirname(name), part.group(1))
+    return f"{name}: {reason}"
 
 
 def _progress(message: str) -> None:
@@ -69,26 +135,25 @@ def _add_codec_flags(p):
 
 
 def _compress_motion(motion, args):
-    from .codec import encode
-    from .rate import choose_settings
+    from .api import encode_motion
 
     settings, fixed = _settings(args)
     if args.target_distortion is not None or args.max_error_cm is not None:
         _progress("rate control: searching settings (each trial is a real decode)")
-        return choose_settings(motion, args.target_distortion, args.max_error_cm, settings, fixed).encoded
-    return encode(motion, settings)
+    return encode_motion(motion, settings, fixed=fixed, target_distortion=args.target_distortion,
+                         max_error_cm=args.max_error_cm)
 
 
 def _compress(args) -> int:
-    from .io import atomic_write, load
+    from .io import atomic_write
 
-    out = Path(args.output)
-    if out.exists() and not args.force:
-        raise JaxmocError(f"{out}: file exists; pass --force to overwrite it")
-    _progress(f"reading {args.input}")
-    motion = load(args.input, args.skeleton)
+    source = _input(args.input)
+    skeleton = _input(args.skeleton) if args.skeleton else None
+    out = _output(args.output, args.force, (source, skeleton), "compress")
+    _progress(f"reading {source}")
+    motion = _load(source, skeleton)
     encoded = _compress_motion(motion, args)
-    atomic_write(out, encoded.data, force=args.force)
+    atomic_write(out, encoded.data, force=args.force, inputs=(source, skeleton))
     from .metrics import compression_ratio
 
     ratio = compression_ratio(motion.num_frames, motion.skeleton.num_channels, len(encoded.data))
@@ -96,20 +161,26 @@ def _compress(args) -> int:
     return 0
 
 
+def _require_asf(stored, path, out) -> None:
+    """An ``.amc`` output needs a motion on an ASF skeleton (checked from the header, before IK)."""
+    if out.suffix.lower() == ".amc" and stored.skeleton.asf is None:
+        raise JaxmocError(f"{out}: {path} holds a BVH motion, which cannot be written as AMC; name the output OUT.bvh")
+
+
 def _decompress(args) -> int:
-    from .codec import decode
+    from .codec import read, reconstruct
     from .io import save
 
-    out = Path(args.output)
-    if out.exists() and not args.force:
-        raise JaxmocError(f"{out}: file exists; pass --force to overwrite it")
-    path = Path(args.input)
-    if not path.exists():
-        raise JaxmocError(f"{path}: no such file")
+    path = _input(args.input)
+    out = _output(args.output, args.force, (path,), "decompress")
+    stored = read(path.read_bytes(), path)
+    _require_asf(stored, path, out)
     _progress(f"decoding {path} (the first run compiles the IK solve)")
-    decoded = decode(path.read_bytes(), path)
-    written = save(decoded.motion, out, force=args.force)
-    print(f"{path} -> {', '.join(map(str, written))}: {decoded.motion.num_frames} frames in {decoded.decode_s:.2f} s")
+    start = time.perf_counter()
+    motion, _ = reconstruct(stored)
+    decode_s = time.perf_counter() - start
+    written = save(motion, out, force=args.force, inputs=(path,))
+    print(f"{path} -> {', '.join(map(str, written))}: {motion.num_frames} frames in {decode_s:.2f} s")
     return 0
 
 
@@ -128,14 +199,16 @@ def _print_table(rows):
 
 
 def _eval(args) -> int:
-    from .evaluation import evaluate
-    from .io import load
+    from .api import evaluate
 
+    files = [_input(path) for path in args.files]
+    skeleton = _input(args.skeleton) if args.skeleton else None
+    plot = _output(args.plot, args.force, (*files, skeleton), "eval --plot") if args.plot else None
     rows = []
     settings, fixed = _settings(args)
-    for path in args.files:
+    for path in files:
         _progress(f"evaluating {path}")
-        motion = load(path, args.skeleton)
+        motion = _load(path, skeleton)
         overrides = {f: getattr(settings, f) for f in fixed}
         row = {"file": str(path)}
         row.update(evaluate(motion, target_distortion=args.target_distortion, max_error_cm=args.max_error_cm,
@@ -145,41 +218,55 @@ def _eval(args) -> int:
             print(json.dumps(row), flush=True)
     if not args.json:
         _print_table(rows)
-    if args.plot:
+    if plot is not None:
         from .plotting import rate_distortion_figure
 
-        rate_distortion_figure(load(args.files[0], args.skeleton), args.plot, force=args.force)
-        print(f"rate-distortion picture written to {args.plot}")
+        rate_distortion_figure(_load(files[0], skeleton), plot, force=args.force)
+        print(f"rate-distortion picture written to {plot}")
     return 0
+
+
+def _demo_folder(folder: Path, outputs, force: bool, inputs) -> None:
+    """Checks of the demo's output folder before the work: a writable folder, or one that can be made."""
+    from .io import check_output
+
+    if os.path.lexists(folder):
+        if not folder.is_dir():
+            raise JaxmocError(f"{folder}: not a directory (demo --output names the folder to write into)")
+        for f in outputs:
+            _output(f, force, inputs)
+        return
+    top = folder  # the outermost missing folder is created in an existing, writable one
+    while not os.path.lexists(top.parent) and top.parent != top:
+        top = top.parent
+    check_output(top, force=False, inputs=inputs)
 
 
 def _demo(args) -> int:
     from .codec import decode
-    from .evaluation import evaluate
+    from .api import evaluate
     from .io import atomic_write, load, sample_path, save
 
     folder = Path(args.output)
-    folder.mkdir(parents=True, exist_ok=True)
     source = sample_path("walk")
-    motion = load(source)
     jmoc = folder / "131_02_walk.jmoc"
     bvh = folder / "131_02_walk_decoded.bvh"
-    for f in (jmoc, bvh):
-        if f.exists() and not args.force:
-            raise JaxmocError(f"{f}: file exists; pass --force to overwrite it")
+    _demo_folder(folder, (jmoc, bvh), args.force, (source,))
+    motion = load(source)
     print(f"sample: {source} (CMU 131_02, {motion.num_frames} frames; data from mocap.cs.cmu.edu)")
     print(f"compressing with rate control to distortion <= {args.target_distortion} ...", flush=True)
     from .rate import choose_settings
 
     start = time.perf_counter()
     chosen = choose_settings(motion, args.target_distortion, None)
-    atomic_write(jmoc, chosen.encoded.data, force=args.force)
+    folder.mkdir(parents=True, exist_ok=True)
+    atomic_write(jmoc, chosen.encoded.data, force=args.force, inputs=(source,))
     print(f"  chose k = {chosen.encoded.settings.geodesics}, {chosen.encoded.settings.end_joints} end joints, "
           f"{chosen.encoded.settings.drop_levels} dropped levels, steps {chosen.encoded.settings.position_step_cm:.2f} cm / "
           f"{chosen.encoded.settings.rotation_step_deg:.2f} deg "
           f"({len(chosen.trials)} trial decodes, {time.perf_counter() - start:.1f} s)")
     decoded = decode(chosen.encoded.data, jmoc)
-    save(decoded.motion, bvh, force=args.force)
+    save(decoded.motion, bvh, force=args.force, inputs=(source,))
     print(f"wrote {jmoc} ({len(chosen.encoded.data)} bytes) and {bvh}")
     s = chosen.encoded.settings
     row = {"file": source.name}
@@ -192,12 +279,12 @@ def _edit(args) -> int:
     from . import editing
     from .io import atomic_write, save
 
-    out = Path(args.output)
-    if out.exists() and not args.force:
-        raise JaxmocError(f"{out}: file exists; pass --force to overwrite it")
-    stored = editing.load(args.input)
     if not (args.pin_feet or args.move or args.offset_root):
         raise JaxmocError("no edit given: use --pin-feet, --move NAME DX DY DZ or --offset-root DX DY DZ")
+    source = _input(args.input)
+    out = _output(args.output, args.force, (source,), "edit")
+    stored = editing.load(source)
+    _require_asf(stored, source, out)
     cm = stored.skeleton.cm_per_unit
     frames = tuple(args.frames) if args.frames else None
     for name, dx, dy, dz in args.move or []:
@@ -208,10 +295,10 @@ def _edit(args) -> int:
     if args.pin_feet:
         stored = editing.pin_feet(stored)
     if out.suffix.lower() == ".jmoc":
-        atomic_write(out, editing.to_jmoc(stored), force=args.force)
+        atomic_write(out, editing.to_jmoc(stored), force=args.force, inputs=(source,))
         written = [out]
     else:
-        written = save(editing.apply(stored), out, force=args.force)
+        written = save(editing.apply(stored), out, force=args.force, inputs=(source,))
     print(f"{args.input} -> {', '.join(map(str, written))}")
     return 0
 
@@ -223,15 +310,13 @@ def _info_jmoc(path) -> None:
 
 
 def _info(args) -> int:
-    from .io import load
-
-    for path in args.files:
-        if str(path).endswith(".jmoc"):
-            if not Path(path).exists():
-                raise JaxmocError(f"{path}: no such file")
+    files = [_input(path) for path in args.files]
+    skeleton = _input(args.skeleton) if args.skeleton else None
+    for path in files:
+        if path.suffix.lower() == ".jmoc":
             _info_jmoc(path)
             continue
-        m = load(path, args.skeleton)
+        m = _load(path, skeleton)
         s = m.skeleton
         print(f"{path}")
         print(f"  format      {s.source_format}")
@@ -305,7 +390,10 @@ def main(argv: list[str] | None = None) -> int:
             enable_compilation_cache()
         return args.run(args)
     except JaxmocError as e:
-        print(f"jaxmoc: error: {e}", file=sys.stderr)
+        print(f"jaxmoc: error: {_cli_wording(str(e))}", file=sys.stderr)
+        return 2
+    except OSError as e:  # disk full, permission, a file gone: still one line naming the path
+        print(f"jaxmoc: error: {_cli_wording(_os_error(e))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("jaxmoc: interrupted", file=sys.stderr)

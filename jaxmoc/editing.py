@@ -26,7 +26,7 @@ import numpy as np
 from .codec import Stored, encode, read, reconstruct, settings_of
 from .pga import PoseModel
 from .errors import JaxmocError
-from .metrics import contact_frames
+from .metrics import contact_frames, lowest_points
 from .skeleton import Motion
 
 __all__ = ["load", "blend_weights", "move_end_joint", "offset_root", "pin_feet", "feet", "apply", "to_jmoc"]
@@ -93,7 +93,7 @@ def offset_root(stored: Stored, offset, frames: tuple[int, int] | None = None, b
 
 def feet(stored: Stored, up_axis: int = 1) -> list[int]:
     """Positions among the end joints of the two lowest on average: the feet."""
-    return list(np.argsort(stored.targets[:, :, up_axis].mean(axis=0))[:2])
+    return lowest_points(stored.targets, 2, up_axis)
 
 
 def pin_feet(stored: Stored, up_axis: int = 1, blend: int = 4) -> Stored:

@@ -1,25 +1,22 @@
-"""Round trips and their measures: what ``jaxmoc eval`` and :func:`jaxmoc.evaluate` report."""
+"""The measures of one round trip: what ``jaxmoc eval`` and :func:`jaxmoc.evaluate` report."""
 
 from __future__ import annotations
-
-import time
 
 import numpy as np
 
 from . import metrics
-from .codec import CodecSettings, Decoded, Encoded, decode, encode
+from .codec import Decoded, Encoded
 from .ik import CONVERGED
 from .kinematics import motion_global_positions
 from .skeleton import Motion
 
-__all__ = ["measure", "evaluate", "feet_points"]
+__all__ = ["measure", "feet_points"]
 
 
 def feet_points(motion: Motion, end_points, up_axis: int = 1, positions=None) -> list[int]:
     """The two end points lowest on average along ``up_axis``: the feet."""
     p = np.asarray(motion_global_positions(motion)) if positions is None else positions
-    heights = p[:, list(end_points), up_axis].mean(axis=0)
-    return [end_points[i] for i in np.argsort(heights)[:2]]
+    return [end_points[i] for i in metrics.lowest_points(p[:, list(end_points)], 2, up_axis)]
 
 
 def measure(motion: Motion, encoded: Encoded, decoded: Decoded, original_positions=None, up_axis: int = 1) -> dict:
@@ -60,45 +57,3 @@ def measure(motion: Motion, encoded: Encoded, decoded: Decoded, original_positio
         "ik_mean_steps": float(np.mean(np.asarray(decoded.ik.steps))),
         "ik_max_steps": int(np.max(np.asarray(decoded.ik.steps))),
     }
-
-
-def evaluate(motion: Motion, settings: CodecSettings | None = None, *, target_distortion: float | None = None,
-             max_error_cm: float | None = None, timing: bool = True, **overrides) -> dict:
-    """Compress and decompress in memory; return all measures (DESIGN.md §4) and timings.
-
-    With ``timing``, the decode runs twice: ``compile_s`` is the first decode's extra time (tracing
-    and compiling the IK, or loading it from the persistent cache) and ``decode_ms_per_frame`` the
-    second's time per frame.
-    """
-    import dataclasses
-
-    base = settings or CodecSettings()
-    if overrides:
-        base = dataclasses.replace(base, **overrides)
-    start = time.perf_counter()
-    if target_distortion is not None or max_error_cm is not None:
-        from .rate import choose_settings
-
-        chosen = choose_settings(motion, target_distortion, max_error_cm, base, fixed=set(overrides))
-        encoded = chosen.encoded
-        rate_s = time.perf_counter() - start
-        encoded = encode(motion, encoded.settings)
-    else:
-        rate_s = 0.0
-        encoded = encode(motion, base)
-    t0 = time.perf_counter()
-    decoded = decode(encoded.data)
-    first = time.perf_counter() - t0
-    result = measure(motion, encoded, decoded)
-    result["encode_s"] = encoded.encode_s
-    result["rate_control_s"] = rate_s
-    if timing:
-        t0 = time.perf_counter()
-        decode(encoded.data)
-        second = time.perf_counter() - t0
-        result["decode_ms_per_frame"] = 1000.0 * second / motion.num_frames
-        result["compile_s"] = max(0.0, first - second)
-    else:
-        result["decode_ms_per_frame"] = 1000.0 * first / motion.num_frames
-        result["compile_s"] = None
-    return result

@@ -10,8 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from .quaternions import array_namespace
+
 __all__ = [
     "distortion",
+    "distortion_array",
     "position_errors",
     "raw_bytes",
     "compression_ratio",
@@ -20,19 +23,30 @@ __all__ = [
     "jitter",
     "foot_skate",
     "contact_frames",
+    "lowest_points",
 ]
 
 
+def distortion_array(original, decoded):
+    """The distortion formula on NumPy or JAX arrays ``(T, M, 3)`` (traceable, differentiable):
+    ``100 ||A - A~|| / ||A - E(A)||`` with no guard for a motionless ``A``."""
+    xp = array_namespace(original, decoded)
+    a = original.reshape(original.shape[0], -1)
+    b = decoded.reshape(a.shape)
+    return 100.0 * xp.linalg.norm(a - b) / xp.linalg.norm(a - xp.mean(a, axis=0, keepdims=True))
+
+
 def distortion(original: np.ndarray, decoded: np.ndarray) -> float:
-    """``100 ||A - A~|| / ||A - E(A)||`` for ``(T, M, 3)`` global positions (any unit)."""
+    """``100 ||A - A~|| / ||A - E(A)||`` for ``(T, M, 3)`` global positions (any unit), in float64.
+
+    A motionless original (zero spread) gives 0 when decoded exactly, else infinity."""
     a = np.asarray(original, np.float64).reshape(len(original), -1)
     b = np.asarray(decoded, np.float64).reshape(len(decoded), -1)
     if a.shape != b.shape:
         raise ValueError(f"shapes differ: {a.shape} vs {b.shape}")
-    spread = np.linalg.norm(a - a.mean(axis=0, keepdims=True))
-    if spread == 0:
+    if np.linalg.norm(a - a.mean(axis=0, keepdims=True)) == 0:
         return 0.0 if np.allclose(a, b) else float("inf")
-    return float(100.0 * np.linalg.norm(a - b) / spread)
+    return float(distortion_array(a, b))
 
 
 def position_errors(original: np.ndarray, decoded: np.ndarray, cm_per_unit: float, points=None) -> dict:
@@ -106,3 +120,10 @@ def foot_skate(original: np.ndarray, decoded: np.ndarray, up_axis: int, height: 
     speed_a = np.linalg.norm(np.diff(a[..., horizontal], axis=0), axis=-1) / frame_time
     speed_b = np.linalg.norm(np.diff(b[..., horizontal], axis=0), axis=-1) / frame_time
     return float(np.mean(speed_b[contact]) - np.mean(speed_a[contact]))
+
+
+def lowest_points(positions: np.ndarray, count: int = 2, up_axis: int = 1) -> list[int]:
+    """Columns of ``(T, P, 3)`` positions lowest on average along ``up_axis``, lowest first: given
+    the end points' paths, the feet."""
+    heights = np.asarray(positions)[:, :, up_axis].mean(axis=0)
+    return [int(i) for i in np.argsort(heights, kind="stable")[:count]]

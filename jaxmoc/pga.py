@@ -43,8 +43,8 @@ def intrinsic_mean(rotations: jax.Array, tolerance: float = 1e-6, max_iterations
 
     def step(state):
         mu, _, i = state
-        delta = jnp.mean(quat.log(quat.multiply(quat.conjugate(mu), rotations)), axis=0)
-        return quat.normalize(quat.multiply(mu, quat.exp(delta))), jnp.max(jnp.abs(delta)), i + 1
+        delta = jnp.mean(quat.rminus(rotations, mu), axis=0)
+        return quat.rplus(mu, delta), jnp.max(jnp.abs(delta)), i + 1
 
     def keep_going(state):
         _, size, i = state
@@ -56,7 +56,7 @@ def intrinsic_mean(rotations: jax.Array, tolerance: float = 1e-6, max_iterations
 
 def tangent_vectors(mean: jax.Array, rotations: jax.Array) -> jax.Array:
     """``log(mu_i^-1 q_i)`` per joint: ``(n, 4), (..., n, 4) -> (..., n, 3)``."""
-    return quat.log(quat.multiply(quat.conjugate(mean), rotations))
+    return quat.rminus(rotations, mean)
 
 
 @jax.jit

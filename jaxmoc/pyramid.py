@@ -83,16 +83,16 @@ def _stencil(coarse: int, odd: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _log_at(space, base, x):
-    return x - base if space == "euclidean" else quat.log(quat.multiply(quat.conjugate(base), x))
+    return x - base if space == "euclidean" else quat.rminus(x, base)
 
 
 def _exp_at(space, base, v):
-    return base + v if space == "euclidean" else quat.normalize(quat.multiply(base, quat.exp(v)))
+    return base + v if space == "euclidean" else quat.rplus(base, v)
 
 
 def _predict(space: str, coarse: jax.Array, odd: int) -> jax.Array:
     """Predicted odd samples ``(odd, D)`` from ``(K, D)`` coarse samples."""
-    xp = quat._xp(coarse)
+    xp = quat.array_namespace(coarse)
     idx, w = _stencil(coarse.shape[0], odd)
     base = coarse[: odd] if odd <= coarse.shape[0] else coarse[np.minimum(np.arange(odd), coarse.shape[0] - 1)]
     neighbours = coarse[idx]  # (odd, 4, D)
@@ -101,16 +101,17 @@ def _predict(space: str, coarse: jax.Array, odd: int) -> jax.Array:
 
 
 def _interleave(coarse: jax.Array, odd: jax.Array, length: int) -> jax.Array:
-    xp = quat._xp(coarse, odd)
+    xp = quat.array_namespace(coarse, odd)
     k = odd.shape[0]
     pairs = xp.stack([coarse[:k], odd], axis=1).reshape(2 * k, -1)
     return xp.concatenate([pairs, coarse[k:]], axis=0)[:length]
 
 
 def _quantize(x, step):
-    xp = quat._xp(x)
+    xp = quat.array_namespace(x)
     codes = xp.round(x / step)
-    return codes.astype(xp.int32), codes * step
+    # NumPy codes (the encoder's) are int64 so no absurd value wraps; jax.numpy keeps its int32
+    return codes.astype(np.int64 if xp is np else xp.int32), codes * step
 
 
 class Pyramid(eqx.Module):
@@ -183,7 +184,7 @@ def analyze(
         odd_true = fine[1::2]
         pred = _predict(space, current, odd_true.shape[0])
         if level < drop:
-            d = quat._xp(x).zeros((odd_true.shape[0], 3 if space == "quaternion" else x.shape[1]), x.dtype)
+            d = quat.array_namespace(x).zeros((odd_true.shape[0], 3 if space == "quaternion" else x.shape[1]), x.dtype)
             codes = None
         else:
             d = _log_at(space, pred, odd_true)

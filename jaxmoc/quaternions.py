@@ -36,16 +36,20 @@ __all__ = [
     "to_euler",
     "euler_track",
     "make_continuous",
+    "rplus",
+    "rminus",
     "slerp",
     "geodesic_distance",
     "EULER_ORDERS",
+    "array_namespace",
+    "axis_rotation",
 ]
 
 EULER_ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
 
 
-def _xp(*arrays):
+def array_namespace(*arrays):
     """NumPy for NumPy inputs, ``jax.numpy`` for JAX arrays and tracers."""
     return jnp if any(isinstance(a, jax.Array) for a in arrays) else np
 
@@ -57,7 +61,7 @@ def identity(shape: tuple[int, ...] = (), dtype=jnp.float32) -> jax.Array:
 
 def multiply(p: jax.Array, q: jax.Array) -> jax.Array:
     """Hamilton product ``p q`` (apply ``q`` first, then ``p``). Shapes ``(..., 4)``."""
-    xp = _xp(p, q)
+    xp = array_namespace(p, q)
     pw, px, py, pz = xp.moveaxis(p, -1, 0)
     qw, qx, qy, qz = xp.moveaxis(q, -1, 0)
     return xp.stack(
@@ -73,7 +77,7 @@ def multiply(p: jax.Array, q: jax.Array) -> jax.Array:
 
 def conjugate(q: jax.Array) -> jax.Array:
     """``(w, -x, -y, -z)``: the inverse of a unit quaternion."""
-    xp = _xp(q)
+    xp = array_namespace(q)
     return q * xp.asarray([1.0, -1.0, -1.0, -1.0], dtype=q.dtype)
 
 
@@ -82,13 +86,13 @@ inverse = conjugate
 
 def normalize(q: jax.Array) -> jax.Array:
     """Scale to unit norm. Shape ``(..., 4)``."""
-    xp = _xp(q)
+    xp = array_namespace(q)
     return q / xp.linalg.norm(q, axis=-1, keepdims=True)
 
 
 def rotate(q: jax.Array, v: jax.Array) -> jax.Array:
     """Rotate vectors ``v (..., 3)`` by unit quaternions ``q (..., 4)``."""
-    xp = _xp(q, v)
+    xp = array_namespace(q, v)
     w = q[..., :1]
     u = q[..., 1:]
     t = 2.0 * xp.cross(u, v)
@@ -100,7 +104,7 @@ def _safe_squared_norm(v: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
 
     The safe copy keeps both ``jnp.where`` branches finite, so gradients stay finite at 0.
     """
-    xp = _xp(v)
+    xp = array_namespace(v)
     sq = xp.sum(v * v, axis=-1, keepdims=True)
     small = sq < 1e-10
     return sq, xp.where(small, 1.0, sq), small
@@ -108,7 +112,7 @@ def _safe_squared_norm(v: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
 
 def exp(v: jax.Array) -> jax.Array:
     """Rotation vectors ``(..., 3)`` (radians) to unit quaternions ``(..., 4)``."""
-    xp = _xp(v)
+    xp = array_namespace(v)
     sq, safe_sq, small = _safe_squared_norm(v)
     angle = xp.sqrt(safe_sq)
     # Taylor series of cos(|v|/2) and sin(|v|/2)/|v| near zero.
@@ -122,7 +126,7 @@ def log(q: jax.Array) -> jax.Array:
 
     ``q`` and ``-q`` give the same result (the hemisphere ``w >= 0`` is taken first).
     """
-    xp = _xp(q)
+    xp = array_namespace(q)
     q = xp.where(q[..., :1] < 0, -q, q)
     w = q[..., :1]
     u = q[..., 1:]
@@ -137,7 +141,7 @@ def log(q: jax.Array) -> jax.Array:
 
 def to_matrix(q: jax.Array) -> jax.Array:
     """Unit quaternions ``(..., 4)`` to rotation matrices ``(..., 3, 3)``."""
-    xp = _xp(q)
+    xp = array_namespace(q)
     w, x, y, z = xp.moveaxis(q, -1, 0)
     return xp.stack(
         [
@@ -154,7 +158,7 @@ def from_matrix(m: jax.Array) -> jax.Array:
 
     Uses the numerically best of the four Shepperd candidates per matrix.
     """
-    xp = _xp(m)
+    xp = array_namespace(m)
     m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
     trace = m00 + m11 + m22
     cands = xp.stack(
@@ -172,8 +176,9 @@ def from_matrix(m: jax.Array) -> jax.Array:
     return xp.where(q[..., :1] < 0, -q, q)
 
 
-def _axis_quaternion(axis: int, angle: jax.Array) -> jax.Array:
-    xp = _xp(angle)
+def axis_rotation(axis: int, angle: jax.Array) -> jax.Array:
+    """The rotation by ``angle`` radians about coordinate axis ``axis`` (0 x, 1 y, 2 z); ``(..., 4)``."""
+    xp = array_namespace(angle)
     half = 0.5 * angle
     zeros = xp.zeros_like(half)
     parts = [xp.cos(half), zeros, zeros, zeros]
@@ -188,15 +193,15 @@ def from_euler(angles: jax.Array, order: str, degrees: bool = False) -> jax.Arra
     ``Zrotation Yrotation Xrotation`` line; the rotation is ``R = R_Z(a0) R_Y(a1) R_X(a2)``
     acting on column vectors (the last listed axis is applied to the vector first).
     """
-    xp = _xp(angles)
+    xp = array_namespace(angles)
     order = order.upper()
     if order not in EULER_ORDERS:
         raise ValueError(f"unknown Euler order {order!r}; expected one of {EULER_ORDERS}")
     if degrees:
         angles = xp.deg2rad(angles)
-    q = _axis_quaternion(_AXIS[order[0]], angles[..., 0])
-    q = multiply(q, _axis_quaternion(_AXIS[order[1]], angles[..., 1]))
-    return multiply(q, _axis_quaternion(_AXIS[order[2]], angles[..., 2]))
+    q = axis_rotation(_AXIS[order[0]], angles[..., 0])
+    q = multiply(q, axis_rotation(_AXIS[order[1]], angles[..., 1]))
+    return multiply(q, axis_rotation(_AXIS[order[2]], angles[..., 2]))
 
 
 def to_euler(q: jax.Array, order: str, degrees: bool = False) -> jax.Array:
@@ -204,7 +209,7 @@ def to_euler(q: jax.Array, order: str, degrees: bool = False) -> jax.Array:
 
     Middle angle in ``[-pi/2, pi/2]``, the others in ``(-pi, pi]``. At gimbal lock the last angle is 0.
     """
-    xp = _xp(q)
+    xp = array_namespace(q)
     order = order.upper()
     if order not in EULER_ORDERS:
         raise ValueError(f"unknown Euler order {order!r}; expected one of {EULER_ORDERS}")
@@ -229,24 +234,35 @@ def to_euler(q: jax.Array, order: str, degrees: bool = False) -> jax.Array:
 
 def make_continuous(q: jax.Array, axis: int = 0) -> jax.Array:
     """Flip signs along ``axis`` so that consecutive samples lie in the same hemisphere."""
-    xp = _xp(q)
+    xp = array_namespace(q)
     q = xp.moveaxis(q, axis, 0)
     dots = xp.sum(q[1:] * q[:-1], axis=-1, keepdims=True)
     flips = xp.concatenate([xp.ones((1,) + dots.shape[1:], q.dtype), xp.where(dots < 0, -1.0, 1.0)], axis=0)
     return xp.moveaxis(q * xp.cumprod(flips, axis=0), 0, axis)
 
 
+def rplus(base: jax.Array, v: jax.Array) -> jax.Array:
+    """``normalize(base · exp(v))``: move from ``base`` along the tangent vector ``v`` (``(..., 3)``,
+    radians, in ``base``'s local frame). Inverse of :func:`rminus`."""
+    return normalize(multiply(base, exp(v)))
+
+
+def rminus(q: jax.Array, base: jax.Array) -> jax.Array:
+    """``log(base⁻¹ · q)``: the tangent vector ``(..., 3)`` at ``base`` that reaches ``q``, so that
+    ``rplus(base, rminus(q, base)) == q`` (up to sign)."""
+    return log(multiply(conjugate(base), q))
+
+
 def slerp(p: jax.Array, q: jax.Array, t: jax.Array) -> jax.Array:
     """Geodesic interpolation from ``p`` (t = 0) to ``q`` (t = 1), the short way round."""
-    xp = _xp(p, q, t)
-    d = log(multiply(conjugate(p), q))
-    return multiply(p, exp(xp.asarray(t)[..., None] * d))
+    xp = array_namespace(p, q, t)
+    return multiply(p, exp(xp.asarray(t)[..., None] * rminus(q, p)))
 
 
 def geodesic_distance(p: jax.Array, q: jax.Array) -> jax.Array:
     """Rotation angle in radians, in ``[0, pi]``, between ``p`` and ``q``. Shape ``(...)``."""
-    xp = _xp(p, q)
-    return xp.linalg.norm(log(multiply(conjugate(p), q)), axis=-1)
+    xp = array_namespace(p, q)
+    return xp.linalg.norm(rminus(q, p), axis=-1)
 
 
 def euler_track(q: np.ndarray, axes: str) -> np.ndarray:

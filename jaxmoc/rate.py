@@ -80,19 +80,16 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_error_c
                 and (max_error_cm is None or end_max <= slack * max_error_cm))
 
     skel = motion.skeleton
-    kids = skel.children()
-    n_leaves = sum(1 for i in range(skel.num_points) if not kids[i])
+    n_leaves = len(skel.leaves())
     presets = [base.end_joints] if "end_joints" in fixed else (
         ["merged", "leaves"] if n_leaves >= 2 * len(skel.default_end_points()) else ["merged"])
     fallback = [] if "end_joints" in fixed else [p for p in ("leaves", "dense") if p not in presets]
     n_dof = 3 * (motion.skeleton.num_joints - 1)
     k_list = [base.geodesics] if "geodesics" in fixed else _k_candidates(motion, positions, n_dof, target_distortion)
-    from .codec import end_points_for
-
     while presets:
         preset = presets.pop(0)
         # k beyond the number of end-joint coordinates leaves the IK underdetermined: no gain
-        constraints = 3 * len(end_points_for(skel, preset)) + 3
+        constraints = 3 * len(skel.end_points(preset)) + 3
         preset_ks = [k for k in k_list if k <= constraints] or k_list[:1]
         feasible_k = []
         for k in preset_ks:

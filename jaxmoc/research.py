@@ -27,11 +27,12 @@ import numpy as np
 
 from . import quaternions as quat
 from .codec import Stored
-from .ik import CONVERGED, IKOptions, _solve_chunk, end_point_residual
+from .ik import CONVERGED, EndPointResidual, IKOptions, end_point_residual, solve_frames
 from .kinematics import Kinematics
+from .metrics import distortion_array
 from .pga import PoseModel
 
-__all__ = ["DecodeProblem", "ModelParameters", "SolveOptions", "parameters_of", "with_parameters",
+__all__ = ["DecodeProblem", "ModelParameters", "CONVERGED_SOLVE", "parameters_of", "with_parameters",
            "distortion_and_gradient", "start_coordinates", "training_problem", "moved", "norm", "TrainingLog",
            "train"]
 
@@ -100,29 +101,18 @@ def parameters_of(model: PoseModel) -> ModelParameters:
 
 def with_parameters(model: PoseModel, params: ModelParameters) -> PoseModel:
     """``model`` with its mean moved by ``exp(mean_offset)`` and its geodesics replaced."""
-    mean = quat.normalize(quat.multiply(model.mean, quat.exp(params.mean_offset)))
+    mean = quat.rplus(model.mean, params.mean_offset)
     return PoseModel(mean, params.geodesics, model.variances, model.total_variance, model.joints, model.form)
 
 
-@dataclasses.dataclass(frozen=True)
-class SolveOptions:
-    """The converged solve the implicit gradient needs.
-
-    Attributes:
-        rtol, atol: Levenberg-Marquardt tolerances (float32: near its floor).
-        max_steps: step budget from the warm start.
-        prior: ``lambda`` of :func:`jaxmoc.ik.end_point_residual`, the pull toward the mean pose.
-            With 5 end points (15 residuals) and 12 coordinates some frames are nearly singular
-            and their solution jumps with the model: without a prior, finite differences of ``d``
-            on the bundled walk were noise. With ``0.02`` (measured on 128 frames of that walk, k =
-            12) 127 frames converge, finite differences match the gradient within a few percent,
-            and the converged decode's ``d`` is 4.52 (5.25 without the prior).
-    """
-
-    rtol: float = 1e-6
-    atol: float = 1e-7
-    max_steps: int = 60
-    prior: float = 0.02
+#: The converged solve the implicit gradient needs: tight tolerances (float32: near its floor),
+#: 60 steps from the warm start, and ``prior`` (``lambda`` of :func:`jaxmoc.ik.end_point_residual`),
+#: a pull toward the mean pose. With 5 end points (15 residuals) and 12 coordinates some frames
+#: are nearly singular and their solution jumps with the model: without a prior, finite
+#: differences of ``d`` on the bundled walk were noise. With ``0.02`` (measured on 128 frames of
+#: that walk, k = 12) 127 frames converge, finite differences match the gradient within a few
+#: percent, and the converged decode's ``d`` is 4.52 (5.25 without the prior).
+CONVERGED_SOLVE = IKOptions(rtol=1e-6, atol=1e-7, max_steps=60, prior=0.02)
 
 
 def _frame_objective(t, model: PoseModel, kin: Kinematics, p, q, target, tr, problem: DecodeProblem, prior: float):
@@ -136,12 +126,12 @@ def _frame_arrays(problem: DecodeProblem):
     return problem.root_positions, problem.fixed_rotations, problem.targets, problem.translations
 
 
-def _solve(model: PoseModel, problem: DecodeProblem, t0, options: SolveOptions):
+def _solve(model: PoseModel, problem: DecodeProblem, t0, options: IKOptions):
     """The forward solve, the decoder's vmapped LM (no derivative: see :func:`_implicit`)."""
-    t, status, _ = _solve_chunk(model, problem.kinematics, problem.end_points, problem.fixed_joints, problem.scale,
-                                IKOptions(rtol=options.rtol, atol=options.atol, prior=options.prior).solver_fields(),
-                                options.max_steps, t0,
-                                problem.root_positions, problem.fixed_rotations, problem.targets, problem.translations)
+    residual = EndPointResidual(model, problem.kinematics, problem.end_points, problem.fixed_joints, problem.scale,
+                                options.prior)
+    t, status, _ = solve_frames(residual, options.solver(), options.max_steps, t0, problem.root_positions,
+                                problem.fixed_rotations, problem.targets, problem.translations)
     return t, status == CONVERGED
 
 
@@ -182,7 +172,7 @@ def _implicit_bwd(saved, cotangent):
 _implicit.defvjp(_implicit_fwd, _implicit_bwd)
 
 
-def _frame_solution(model: PoseModel, problem: DecodeProblem, t0, options: SolveOptions):
+def _frame_solution(model: PoseModel, problem: DecodeProblem, t0, options: IKOptions):
     t_star, converged = _solve(jax.lax.stop_gradient(model), jax.lax.stop_gradient(problem),
                                jax.lax.stop_gradient(t0), options)
     return _implicit(jax.lax.stop_gradient(t_star), model, problem, options.prior), converged
@@ -191,12 +181,10 @@ def _frame_solution(model: PoseModel, problem: DecodeProblem, t0, options: Solve
 def _distortion(model: PoseModel, problem: DecodeProblem, t):
     rotations = model.full_rotations(t, problem.fixed_rotations, problem.fixed_joints)
     decoded = problem.kinematics.positions(problem.root_positions, rotations, problem.translations)
-    a = problem.reference.reshape(problem.num_frames, -1)
-    spread = jnp.linalg.norm(a - jnp.mean(a, axis=0, keepdims=True))
-    return 100.0 * jnp.linalg.norm(a - decoded.reshape(a.shape)) / spread
+    return distortion_array(problem.reference, decoded)
 
 
-def _loss(inputs, model: PoseModel, t0, options: SolveOptions):
+def _loss(inputs, model: PoseModel, t0, options: IKOptions):
     params, problem = inputs
     m = with_parameters(model, params)
     t, converged = _frame_solution(m, problem, t0, options)
@@ -204,7 +192,7 @@ def _loss(inputs, model: PoseModel, t0, options: SolveOptions):
 
 
 def distortion_and_gradient(params: ModelParameters, model: PoseModel, problem: DecodeProblem, t0,
-                            options: SolveOptions = SolveOptions()):
+                            options: IKOptions = CONVERGED_SOLVE):
     """The converged decode's distortion and its gradient with respect to the model and the problem.
 
     Args:
@@ -273,7 +261,7 @@ def norm(x: ModelParameters) -> float:
 
 
 def train(model: PoseModel, problem: DecodeProblem, t0, steps: int = 10, step_size: float = 0.05,
-          options: SolveOptions = SolveOptions()) -> tuple[PoseModel, jax.Array, TrainingLog]:
+          options: IKOptions = CONVERGED_SOLVE) -> tuple[PoseModel, jax.Array, TrainingLog]:
     """Gradient descent on the decoded distortion of ``problem``, with backtracking.
 
     Each step moves the parameters by ``step_size`` (parameter-space norm) against the gradient; a

@@ -63,6 +63,16 @@ class Skeleton:
             raise InvalidMotionError("parents must list the root (-1) first and every parent before its child")
         if len(self.end_site_parents) != len(self.end_sites):
             raise InvalidMotionError("end_sites and end_site_parents must have the same length")
+        if np.any(self.end_site_parents < 0) or np.any(self.end_site_parents >= n):
+            raise InvalidMotionError("end_site_parents must name joints of the skeleton")
+        if not (np.isfinite(self.offsets).all() and np.isfinite(self.end_sites).all()):
+            raise InvalidMotionError("skeleton offsets contain NaN or infinite values")
+        try:
+            cm = float(self.cm_per_unit)
+        except (TypeError, ValueError):
+            cm = float("nan")
+        if not (np.isfinite(cm) and cm > 0):
+            raise InvalidMotionError(f"cm_per_unit must be a positive finite number, got {self.cm_per_unit!r}")
 
     @property
     def num_joints(self) -> int:
@@ -146,6 +156,38 @@ class Skeleton:
                 kids[p].append(i)
         return kids
 
+    def leaves(self) -> tuple[int, ...]:
+        """Points without children (End Sites, and joints without children), by point index."""
+        return tuple(i for i, kids in enumerate(self.children()) if not kids)
+
+    def end_points(self, preset="merged") -> tuple[int, ...]:
+        """Point indices of the end joints a codec stores, by preset or by name.
+
+        ``"merged"``: :meth:`default_end_points`; ``"leaves"``: every leaf; ``"dense"``: the
+        leaves and, on each limb, the joint halfway from the root (knees, elbows; for low
+        distortion targets); or point names (a tuple, or one comma-separated string: joints, or
+        ``"<joint>_end"`` for End Sites).
+        """
+        if preset == "merged":
+            return self.default_end_points()
+        leaves = self.leaves()
+        if preset == "leaves":
+            return leaves
+        if preset == "dense":
+            parents = self.point_parents
+            middles = set()
+            for leaf in leaves:
+                chain = [leaf]
+                while parents[chain[-1]] >= 0:
+                    chain.append(int(parents[chain[-1]]))
+                middles.add(chain[len(chain) // 2])
+            return tuple(sorted(set(leaves) | middles - {0}))
+        names = tuple(n.strip() for n in preset.split(",")) if isinstance(preset, str) else tuple(preset)
+        missing = [n for n in names if n not in self.point_names]
+        if missing:
+            raise InvalidMotionError(f"no joint or End Site named {missing[0]!r}; points are: {', '.join(self.point_names)}")
+        return tuple(sorted(self.point_names.index(n) for n in names))
+
     def default_end_points(self, merge_radius: float = 0.15) -> tuple[int, ...]:
         """Point indices of the end joints (DESIGN.md §3): the leaves that matter visually.
 
@@ -161,22 +203,19 @@ class Skeleton:
         for i in range(self.num_points - 1, -1, -1):
             leaves_under[i] = [i] if not kids[i] else [l for c in kids[i] for l in leaves_under[c]]
         chosen: list[int] = []
-
-        def visit(i):
+        stack = [0]  # an explicit stack: a deep chain must not hit Python's recursion limit
+        while stack:
+            i = stack.pop()
             leaves = leaves_under[i]
             spread = max(np.linalg.norm(rest[l] - rest[i]) for l in leaves)
             if len(leaves) > 1 and spread <= merge_radius * h and i != 0:
                 while len(kids[i]) == 1:  # down to where the branches meet
                     i = kids[i][0]
                 chosen.append(i)
-                return
-            if not kids[i]:
+            elif not kids[i]:
                 chosen.append(i)
-                return
-            for c in kids[i]:
-                visit(c)
-
-        visit(0)
+            else:
+                stack.extend(reversed(kids[i]))
         return tuple(sorted(chosen))
 
     def root_chain(self, animated_translation: np.ndarray | None = None) -> tuple[int, ...]:
@@ -189,9 +228,7 @@ class Skeleton:
         chain = [0]
         if animated_translation is None:
             return tuple(chain)
-        kids = [[] for _ in range(self.num_joints)]
-        for i, p in enumerate(self.parents[1:], start=1):
-            kids[p].append(i)
+        kids = [[c for c in point_kids if c < self.num_joints] for point_kids in self.children()]
         j = 0
         path = [0]
         while len(kids[j]) == 1:

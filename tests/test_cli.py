@@ -11,7 +11,7 @@ import pytest
 import jaxmoc
 from jaxmoc.metrics import distortion
 
-from conftest import ROOT
+from helpers import ROOT
 
 
 def run(*args, env=None):

@@ -70,11 +70,11 @@ def test_file_holds_everything_decode_in_a_fresh_process(walk_file, tmp_path):
     path.write_bytes(enc.data)
     here = jaxmoc.global_positions(decode(enc.data).motion)
     script = ("import sys, numpy as np, jaxmoc; from jaxmoc.codec import decompress; "
-              "from jaxmoc.cli import enable_compilation_cache; enable_compilation_cache(); "
+              "from jaxmoc.cache import enable_compilation_cache; enable_compilation_cache(); "
               "m = decompress(open(sys.argv[1], 'rb').read()); np.save(sys.argv[2], jaxmoc.global_positions(m))")
     import os
 
-    from conftest import ROOT
+    from helpers import ROOT
 
     env = dict(os.environ, JAXMOC_CACHE=os.environ.get("JAXMOC_CACHE", str(ROOT / ".jax_cache")))
     subprocess.run([sys.executable, "-c", script, str(path), str(tmp_path / "p.npy")], check=True, env=env)
@@ -160,3 +160,17 @@ def test_describe_reads_the_header(walk_file):
     _, enc = walk_file
     text = describe(enc.data)
     assert "300 at 120.000 fps" in text and "k = 12" in text
+
+
+def test_the_papers_product_form_goes_through_the_codec(walk_file):
+    from jaxmoc.codec import read
+
+    m, enc = walk_file
+    product = encode(m, CodecSettings(drop_levels=2, form="product", ik=IK))
+    assert json.loads(unpack(product.data)[b"META"][0])["model"]["form"] == "product"
+    assert read(product.data).model.form == "product"
+    a = jaxmoc.global_positions(m)
+    d_product = distortion(a, jaxmoc.global_positions(decode(product.data).motion))
+    d_sum = distortion(a, jaxmoc.global_positions(decode(enc.data).motion))
+    # the two forms agree to first order in t: the decodes are close, and neither is broken
+    assert 0.5 * d_sum < d_product < 2.0 * d_sum, (d_product, d_sum)

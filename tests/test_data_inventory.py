@@ -1,4 +1,4 @@
-from conftest import AMC_FILES, BVH_FILES, data_file
+from helpers import AMC_FILES, BVH_FILES, data_file
 
 
 def test_every_listed_file_is_present():

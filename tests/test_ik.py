@@ -1,11 +1,12 @@
 """IK in geodesic coordinates on a real clip: exact targets, real targets, bad targets (gradients: test_research)."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import jaxmoc
-from jaxmoc.ik import CONVERGED, INVALID_TARGET, IKOptions, solve_ik
+from jaxmoc.ik import CONVERGED, INVALID_TARGET, MAX_STEPS, EndPointResidual, IKOptions, IKSolver, Status, solve_frames, solve_ik
 from jaxmoc.kinematics import Kinematics
 from jaxmoc.pga import PoseModel
 
@@ -77,3 +78,33 @@ def test_unreachable_and_nan_targets_get_their_status(setup):
     others = np.setdiff1d(np.arange(len(status)), [10, 21, 30])
     np.testing.assert_allclose(np.asarray(result.t)[others], np.asarray(clean.t)[others], atol=1e-5)
     assert np.all(np.isfinite(np.asarray(result.t)))
+
+
+def test_statuses_have_names():
+    assert [s.describe() for s in Status] == ["converged", "max steps", "nonfinite", "invalid target"]
+    assert (CONVERGED, MAX_STEPS, INVALID_TARGET) == (0, 1, 3)
+    with pytest.raises(ValueError, match="linear_solver"):
+        IKSolver(linear_solver="lu")
+    with pytest.raises(ValueError, match="jac"):
+        IKSolver(jac="central")
+
+
+@pytest.mark.parametrize("solver", [IKSolver(linear_solver="qr"), IKSolver(jac="bwd")], ids=["qr", "bwd"])
+def test_qr_and_reverse_mode_reach_the_default_solution(setup, solver):
+    """The other linear solve and Jacobian mode find the same minimum as Cholesky + forward mode."""
+    m, model, kin, ends, positions = setup
+    frames = slice(0, 64)
+    residual = EndPointResidual(model, kin, tuple(ends), (0,), float(m.skeleton.height()))
+    args = (jnp.zeros((64, model.k)), jnp.asarray(m.root_positions[frames], jnp.float32),
+            jnp.asarray(m.rotations[frames, :1], jnp.float32), jnp.asarray(positions[frames][:, list(ends)], jnp.float32))
+    t_ref, status_ref, _ = solve_frames(residual, IKSolver(rtol=1e-6, atol=1e-7), 100, *args)
+    t, status, steps = solve_frames(residual, IKSolver(rtol=1e-6, atol=1e-7, linear_solver=solver.linear_solver,
+                                                       jac=solver.jac), 100, *args)
+    both = (np.asarray(status) == CONVERGED) & (np.asarray(status_ref) == CONVERGED)
+    assert both.mean() > 0.9
+    # same end-point fit (t itself is not unique with 5 end points and 12 coordinates)
+    def fit(t):
+        return jax.vmap(lambda t, p, q, x: jnp.linalg.norm(residual(t, (p, q, x, None))))(t, *args[1:])
+
+    np.testing.assert_allclose(np.asarray(fit(t))[both], np.asarray(fit(t_ref))[both], rtol=1e-2, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(t)[both], np.asarray(t_ref)[both], atol=2e-2)

@@ -59,8 +59,8 @@ BVH_FAMILIES = ["bvh/131_02_max.bvh", "bvh/05_20_mb.bvh", "bvh/14_19_daz.bvh",
 
 @pytest.mark.parametrize("relative", BVH_FAMILIES)
 def test_fk_matches_numpy_reference_on_bvh(relative, load_data):
-    from test_io import source_channel_values
-    from conftest import data_file
+    from helpers import source_channel_values
+    from helpers import data_file
 
     m = load_data(relative)
     ref = reference_positions_from_bvh_channels(m.skeleton, source_channel_values(data_file(relative)))
@@ -74,7 +74,7 @@ def test_fk_matches_numpy_reference_on_amc(load_data):
     m = load_data("asfamc/07_05.amc", "asfamc/07.asf")
     s = m.skeleton
     asf = s.asf
-    from conftest import data_file
+    from helpers import data_file
 
     frames, current = [], None
     for line in data_file("asfamc/07_05.amc").read_text().splitlines():

@@ -10,14 +10,21 @@ from jaxmoc import quaternions as quat
 from jaxmoc.errors import InvalidMotionError
 from jaxmoc.pga import PoseModel, intrinsic_mean
 
-RNG = np.random.default_rng(7)
+#: Finite-difference directions, one fixed seed per parameter (``hash(name)`` varies per process).
+DIRECTION_SEEDS = {"t": 0, "geodesics": 1, "mean": 2}
 
 
-def synthetic(n_joints=10, k=3, frames=400):
+def rng(seed):
+    """A generator per test, so a test's data does not depend on which tests ran before it."""
+    return np.random.default_rng(seed)
+
+
+def synthetic(n_joints=10, k=3, frames=400, seed=7):
     """Poses mu . exp(sum t_j v_j) with a known mean and known orthonormal geodesics."""
-    mean = quat.normalize(RNG.normal(size=(n_joints, 4)))
-    basis, _ = np.linalg.qr(RNG.normal(size=(3 * n_joints, k)))
-    t = RNG.normal(size=(frames, k)) * np.array([0.5, 0.3, 0.15])[:k]
+    gen = rng(seed)
+    mean = quat.normalize(gen.normal(size=(n_joints, 4)))
+    basis, _ = np.linalg.qr(gen.normal(size=(3 * n_joints, k)))
+    t = gen.normal(size=(frames, k)) * np.array([0.5, 0.3, 0.15])[:k]
     t -= t.mean(0)  # the Karcher mean of the data is then mu (to second order; checked below)
     u = t @ basis.T
     rotations = quat.multiply(mean, quat.exp(u.reshape(frames, n_joints, 3)))
@@ -25,16 +32,18 @@ def synthetic(n_joints=10, k=3, frames=400):
 
 
 def test_karcher_mean_recovers_a_known_mean_and_ignores_sign_flips():
-    mean = quat.normalize(RNG.normal(size=(5, 4)))
+    gen = rng(1)
+    mean = quat.normalize(gen.normal(size=(5, 4)))
     # symmetric perturbations: +v and -v about the mean, so the Karcher mean is exactly mean
-    v = RNG.normal(size=(100, 5, 3)) * 0.4
+    v = gen.normal(size=(100, 5, 3)) * 0.4
     q = quat.multiply(mean, quat.exp(np.concatenate([v, -v])))
-    q = q * RNG.choice([-1.0, 1.0], (200, 5, 1))
+    q = q * gen.choice([-1.0, 1.0], (200, 5, 1))
     mu = np.asarray(intrinsic_mean(jnp.asarray(q, jnp.float32)))
     assert np.all(np.abs(np.abs(np.sum(mu * mean, -1)) - 1) < 1e-6)
 
 
 def test_fit_recovers_span_of_known_geodesics_and_sum_form_is_exact():
+    gen = rng(2)
     mean, basis, t, rotations = synthetic()
     model = PoseModel.fit(jnp.asarray(rotations, jnp.float32), k=3)
     # The fitted mean is the Karcher mean of the data: the tangent vectors there average to zero.
@@ -46,16 +55,17 @@ def test_fit_recovers_span_of_known_geodesics_and_sum_form_is_exact():
     assert np.max(np.arccos(np.clip(cosines, -1, 1))) < 5e-3
     assert float(model.explained_variance()[-1]) > 0.9999
     # decode(encode(p)) == p in the sum form, for poses on the model's span
-    on_span = model.decode(jnp.asarray(RNG.normal(size=(50, 3)) * 0.3, jnp.float32))
+    on_span = model.decode(jnp.asarray(gen.normal(size=(50, 3)) * 0.3, jnp.float32))
     again = model.decode(model.encode(on_span))
     assert np.max(np.abs(np.abs(np.sum(np.asarray(again) * np.asarray(on_span), -1)) - 1)) < 1e-6
     np.testing.assert_allclose(np.asarray(model.encode(model.decode(jnp.ones(3) * 0.2))), 0.2, atol=1e-5)
 
 
 def test_product_form_with_refinement_inverts_decode():
+    gen = rng(3)
     _, _, _, rotations = synthetic()
     model = PoseModel.fit(jnp.asarray(rotations, jnp.float32), k=3, form="product")
-    t = jnp.asarray(RNG.normal(size=(20, 3)) * 0.3, jnp.float32)
+    t = jnp.asarray(gen.normal(size=(20, 3)) * 0.3, jnp.float32)
     rough = model.encode(model.decode(t))
     refined = model.encode(model.decode(t), refine_steps=10)
     assert float(jnp.max(jnp.abs(refined - t))) < 1e-4 < float(jnp.max(jnp.abs(rough - t)))
@@ -107,7 +117,7 @@ def test_gradients_match_finite_differences(walk_model):
         for leaf in (g_model.mean, g_model.geodesics, g_t):
             assert np.all(np.isfinite(np.asarray(leaf)))
         for name, direction in [("t", None), ("geodesics", None), ("mean", None)]:
-            key = jax.random.PRNGKey(hash(name) % 1000)
+            key = jax.random.PRNGKey(DIRECTION_SEEDS[name])
             if name == "t":
                 d = jax.random.normal(key, t.shape) * 1e-3
                 fd = (loss(mod, t + d) - loss(mod, t - d)) / 2

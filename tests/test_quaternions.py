@@ -124,5 +124,5 @@ def test_unknown_euler_order_is_a_clear_error():
 
 def test_euler_track_with_two_axes_is_exact_for_their_span():
     angles = np.stack([np.linspace(-3, 3, 200), np.linspace(1.4, -1.6, 200)], 1)
-    q = quat.multiply(quat._axis_quaternion(2, angles[:, 0]), quat._axis_quaternion(0, angles[:, 1]))
+    q = quat.multiply(quat.axis_rotation(2, angles[:, 0]), quat.axis_rotation(0, angles[:, 1]))
     np.testing.assert_allclose(quat.euler_track(q, "ZX"), angles, atol=1e-9)

@@ -5,19 +5,20 @@ Per frame, find the PGA coordinates ``t`` whose pose puts the end joints on thei
     minimise  sum_e |FK(root_t, p(t))_e - target_e|^2 / h^2  +  lambda^2 |t / sigma|^2
 
 with ``h`` the skeleton height (so tolerances are relative to body size), ``sigma`` the PGA
-standard deviations and ``lambda`` an optional pull toward the mean pose. The solve is
-``optimistix.least_squares`` with Levenberg-Marquardt, Jacobians by forward-mode autodiff, vmapped
-over the frames of fixed-size chunks so one compiled executable serves clips of any length.
+standard deviations and ``lambda`` an optional pull toward the mean pose. The parts:
 
-Coarse to fine (the default): every ``stride``-th frame is solved from ``t = 0``, their
-coordinates are interpolated linearly to every frame, and all frames are then refined from there
-with a small step budget. A vmapped solve runs until its slowest frame is done, so a good start
-for every frame saves more than it costs.
+* :class:`EndPointResidual`: the residual of one frame (an ``equinox.Module``);
+* :class:`IKSolver`: which ``optimistix`` Levenberg-Marquardt (tolerances, linear solve, Jacobian mode);
+* :func:`solve_frames`: the solver vmapped over a batch of frames (one executable per batch shape);
+* :mod:`jaxmoc.ik.start`: where each frame starts (cold, given, coarse to fine);
+* :func:`solve_ik`: a whole clip through fixed-size chunks (so one executable serves every
+  length), a start strategy, and polish rounds for frames not yet converged.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
 
 import equinox as eqx
@@ -27,13 +28,27 @@ import numpy as np
 import lineax as lx
 import optimistix as optx
 
-from .kinematics import Kinematics
-from .pga import PoseModel
+from ..kinematics import Kinematics
+from ..pga import PoseModel
+from .start import CoarseToFine, ColdStart, GivenStart, StartStrategy
 
-__all__ = ["IKOptions", "IKResult", "solve_ik", "end_point_residual", "CONVERGED", "MAX_STEPS", "NONFINITE", "INVALID_TARGET", "STATUS_NAMES"]
+__all__ = ["IKOptions", "IKResult", "IKSolver", "EndPointResidual", "Status", "solve_frames", "solve_ik",
+           "end_point_residual", "CONVERGED", "MAX_STEPS", "NONFINITE", "INVALID_TARGET"]
 
-CONVERGED, MAX_STEPS, NONFINITE, INVALID_TARGET = 0, 1, 2, 3
-STATUS_NAMES = {CONVERGED: "converged", MAX_STEPS: "max steps", NONFINITE: "non-finite", INVALID_TARGET: "invalid target"}
+
+class Status(enum.IntEnum):
+    """Per-frame outcome of a solve (the values stored in :attr:`IKResult.status`)."""
+
+    CONVERGED = 0
+    MAX_STEPS = 1  # the step budget ran out first
+    NONFINITE = 2  # the solve produced NaN or inf; the frame keeps its start
+    INVALID_TARGET = 3  # a NaN target or root frame: solved against itself, reported, never spread
+
+    def describe(self) -> str:
+        return self.name.lower().replace("_", " ")
+
+
+CONVERGED, MAX_STEPS, NONFINITE, INVALID_TARGET = Status
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,9 +84,42 @@ class IKOptions:
     key_steps: int = 15
     polish_rounds: int = 0
 
-    def solver_fields(self) -> tuple:
-        """The fields that change the compiled solve (the rest only change how often it runs)."""
-        return (self.rtol, self.atol, self.prior, self.jac, self.linear_solver)
+    def solver(self) -> "IKSolver":
+        """The solver these options describe (what selects the compiled solve)."""
+        return IKSolver(self.rtol, self.atol, self.linear_solver, self.jac)
+
+    def start(self, t0=None) -> StartStrategy:
+        """The start strategy: ``t0`` when given, else coarse to fine (``stride > 1``) or cold."""
+        if t0 is not None:
+            return GivenStart(t0, self.max_steps)
+        if self.stride <= 1:
+            return ColdStart(self.max_steps)
+        return CoarseToFine(self.stride, self.key_steps, self.refine_steps)
+
+
+class IKSolver(eqx.Module):
+    """Levenberg-Marquardt as the IK uses it: tolerances, the linear solve, the Jacobian's mode.
+
+    Attributes:
+        rtol, atol: optimistix tolerances (on ``t`` and on residuals in skeleton heights).
+        linear_solver: ``"cholesky"`` (normal equations, ``k x k``) or ``"qr"``.
+        jac: ``"fwd"`` or ``"bwd"`` autodiff for the Jacobian.
+    """
+
+    rtol: float = eqx.field(static=True, default=1e-4)
+    atol: float = eqx.field(static=True, default=1e-5)
+    linear_solver: str = eqx.field(static=True, default="cholesky")
+    jac: str = eqx.field(static=True, default="fwd")
+
+    def __check_init__(self):
+        if self.linear_solver not in ("cholesky", "qr"):
+            raise ValueError(f"linear_solver must be 'cholesky' or 'qr', got {self.linear_solver!r}")
+        if self.jac not in ("fwd", "bwd"):
+            raise ValueError(f"jac must be 'fwd' or 'bwd', got {self.jac!r}")
+
+    def optimistix(self) -> optx.LevenbergMarquardt:
+        linear = lx.Normal(lx.Cholesky()) if self.linear_solver == "cholesky" else lx.QR()
+        return optx.LevenbergMarquardt(rtol=self.rtol, atol=self.atol, linear_solver=linear)
 
 
 class IKResult(eqx.Module):
@@ -80,7 +128,8 @@ class IKResult(eqx.Module):
     Attributes:
         t: ``(T, k)`` geodesic coordinates.
         rotations: ``(T, J, 4)`` local rotations of every joint (root from the given trajectory).
-        status: ``(T,)`` int: 0 converged, 1 max steps reached, 2 non-finite, 3 invalid target.
+        status: ``(T,)`` int :class:`Status` values: 0 converged, 1 max steps reached, 2 non-finite,
+            3 invalid target.
         residual: ``(T,)`` RMS end-joint distance to the targets, file units.
         steps: ``(T,)`` LM steps taken (cold solve for key frames plus refinement).
     """
@@ -108,34 +157,48 @@ def end_point_residual(t, model: PoseModel, kin: Kinematics, end_points: tuple[i
     return r
 
 
-def _residual_fn(model: PoseModel, kin: Kinematics, end_points: tuple[int, ...], fixed_joints, scale, prior):
-    def residual(t, args):
-        root_p, root_q, target, translations = args
-        return end_point_residual(t, model, kin, end_points, fixed_joints, scale, prior, root_p, root_q, target,
-                                  translations)
+class EndPointResidual(eqx.Module):
+    """The IK residual as a function ``(t, frame) -> (3E,)`` for optimistix (see
+    :func:`end_point_residual`); ``frame`` is ``(root_p, root_q, target, translations)``."""
 
-    return residual
+    model: PoseModel
+    kinematics: Kinematics
+    end_points: tuple[int, ...] = eqx.field(static=True)
+    fixed_joints: tuple[int, ...] = eqx.field(static=True)
+    scale: float = eqx.field(static=True)
+    prior: float = eqx.field(static=True, default=0.0)
+
+    def __call__(self, t, frame):
+        root_p, root_q, target, translations = frame
+        return end_point_residual(t, self.model, self.kinematics, self.end_points, self.fixed_joints, self.scale,
+                                  self.prior, root_p, root_q, target, translations)
+
+    def end_positions(self, t, root_p, root_q, translations=None) -> jax.Array:
+        """``(E, 3)`` end-point positions of the pose ``t`` on one frame."""
+        rotations = self.model.full_rotations(t, root_q, self.fixed_joints)
+        return self.kinematics.positions(root_p, rotations, translations)[np.asarray(self.end_points)]
 
 
 @eqx.filter_jit
-def _solve_chunk(model, kin, end_points, fixed_joints, scale, solver_fields: tuple, max_steps, t0, root_p, root_q,
-                 targets, translations):
-    """vmapped LM over one chunk: ``(C, k)`` starts -> values, status, steps."""
-    rtol, atol, prior, jac, linear_solver = solver_fields
-    residual = _residual_fn(model, kin, end_points, fixed_joints, scale, prior)
-    linear = lx.Normal(lx.Cholesky()) if linear_solver == "cholesky" else lx.QR()
-    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=linear)
+def solve_frames(residual: EndPointResidual, solver: IKSolver, max_steps: int, t0, root_p, root_q, targets,
+                 translations=None):
+    """LM vmapped over a batch of frames: ``(C, k)`` starts -> ``(t (C, k), status (C,), steps (C,))``.
+
+    Shapes: ``root_p (C, 3)``, ``root_q (C, F, 4)``, ``targets (C, E, 3)``, ``translations
+    (C, J, 3)`` or None. One executable per shape, solver and ``max_steps``; ``status`` holds
+    :class:`Status` values. A frame with a non-finite target or root is solved against its own
+    start pose (zero residual), so no NaN spreads, and reported ``INVALID_TARGET``.
+    """
+    lm = solver.optimistix()
     valid = (jnp.all(jnp.isfinite(targets), axis=(-1, -2)) & jnp.all(jnp.isfinite(root_p), -1)
              & jnp.all(jnp.isfinite(root_q), axis=(-1, -2)))
 
     def one(t_start, p, q, target, tr, ok):
-        # An invalid frame is solved against its own start pose (zero residual) so no NaN spreads.
         safe_p = jnp.where(ok, p, 0.0)
         safe_q = jnp.where(ok, q, jnp.array([1.0, 0.0, 0.0, 0.0], q.dtype))
-        own = kin.positions(safe_p, model.full_rotations(t_start, safe_q, fixed_joints), tr)[np.asarray(end_points)]
-        safe_target = jnp.where(ok, target, own)
-        sol = optx.least_squares(residual, solver, t_start, args=(safe_p, safe_q, safe_target, tr),
-                                 max_steps=max_steps, throw=False, options={"jac": jac})
+        safe_target = jnp.where(ok, target, residual.end_positions(t_start, safe_p, safe_q, tr))
+        sol = optx.least_squares(residual, lm, t_start, args=(safe_p, safe_q, safe_target, tr),
+                                 max_steps=max_steps, throw=False, options={"jac": solver.jac})
         value = sol.value
         finite = jnp.all(jnp.isfinite(value))
         status = jnp.where(sol.result == optx.RESULTS.successful, CONVERGED,
@@ -171,18 +234,6 @@ def _chunked(fn, arrays, chunk):
     return [jnp.concatenate(parts) for parts in zip(*outputs)]
 
 
-def _interpolate(key_t: jax.Array, key_index: np.ndarray, n: int) -> jax.Array:
-    """Piecewise-linear interpolation of key-frame coordinates to all ``n`` frames."""
-    frames = np.arange(n)
-    right = np.clip(np.searchsorted(key_index, frames, side="right"), 1, len(key_index) - 1)
-    left = right - 1
-    if len(key_index) == 1:
-        return jnp.repeat(key_t[:1], n, axis=0)
-    span = key_index[right] - key_index[left]
-    w = np.clip((frames - key_index[left]) / span, 0.0, 1.0)[:, None].astype(np.float32)
-    return key_t[left] * (1 - w) + key_t[right] * w
-
-
 def solve_ik(
     model: PoseModel,
     kinematics: Kinematics,
@@ -216,50 +267,32 @@ def solve_ik(
     if root_rotations.ndim == 2:
         root_rotations = root_rotations[:, None, :]
     targets = jnp.asarray(targets, jnp.float32)
-    fixed_joints = tuple(int(j) for j in fixed_joints)
     n = targets.shape[0]
-    k = model.k
-    end_points = tuple(int(e) for e in end_points)
-    scale = float(height)
-    # One executable (chunk size, refine_steps) serves every stage: tracing an optimistix solve
+    residual = EndPointResidual(model, kinematics, tuple(int(e) for e in end_points),
+                                tuple(int(j) for j in fixed_joints), float(height), options.prior)
+    solver = options.solver()
+    # One executable (chunk size, step budget) serves every stage: tracing an optimistix solve
     # costs seconds even when the persistent cache holds its compiled code.
     chunk = min(options.chunk, _bucket(n))
 
-    def solve(max_steps, start, p, q, tgt, tr):
-        return _chunked(
-            lambda s, a, b, c, d: _solve_chunk(model, kinematics, end_points, fixed_joints, scale,
-                                               options.solver_fields(), max_steps, s, a, b, c, d),
-            [start, p, q, tgt, tr], chunk)
+    def solve(max_steps, start, frames=None):
+        """The chunked solve of every frame, or of the frames indexed by ``frames``."""
+        pick = (lambda a: a) if frames is None else (lambda a: None if a is None else a[frames])
+        return _chunked(lambda *a: solve_frames(residual, solver, max_steps, *a),
+                        [start, pick(root_positions), pick(root_rotations), pick(targets), pick(translations)], chunk)
 
-    if t0 is not None:
-        t, status, steps = solve(options.max_steps, jnp.asarray(t0, jnp.float32), root_positions, root_rotations,
-                                 targets, translations)
-    elif options.stride <= 1 or n <= 2:
-        t, status, steps = solve(options.max_steps, jnp.zeros((n, k), jnp.float32), root_positions, root_rotations,
-                                 targets, translations)
-    else:
-        keys = np.unique(np.append(np.arange(0, n, options.stride), n - 1))
-        key_tr = None if translations is None else translations[keys]
-        key_t, _, key_steps = solve(options.key_steps, jnp.zeros((len(keys), k), jnp.float32),
-                                    root_positions[keys], root_rotations[keys], targets[keys], key_tr)
-        start = _interpolate(key_t, keys, n)
-        t, status, steps = solve(options.refine_steps, start, root_positions, root_rotations, targets, translations)
-        steps = steps.at[keys].add(key_steps)
-
-    def polish(t, status, steps, frames):
-        for _ in range(options.polish_rounds):
-            again = frames[np.asarray(status)[frames] == MAX_STEPS]
-            if not len(again):
-                break
-            tr = None if translations is None else translations[again]
-            t_again, s_again, n_again = solve(options.refine_steps, t[again], root_positions[again],
-                                              root_rotations[again], targets[again], tr)
-            t, status, steps = t.at[again].set(t_again), status.at[again].set(s_again), steps.at[again].add(n_again)
-        return t, status, steps
-
-    t, status, steps = polish(t, status, steps, np.arange(n))
-    rotations, rms = _finish(model, kinematics, end_points, fixed_joints, t, root_positions, root_rotations, targets,
-                             translations)
+    strategy = options.start(t0) if n > 2 or t0 is not None else ColdStart(options.max_steps)
+    start, max_steps, extra_steps = strategy(solve, n, model.k)
+    t, status, steps = solve(max_steps, start)
+    steps = steps + extra_steps
+    for _ in range(options.polish_rounds):
+        again = np.nonzero(np.asarray(status) == MAX_STEPS)[0]
+        if not len(again):
+            break
+        t_again, s_again, n_again = solve(options.refine_steps, t[again], again)
+        t, status, steps = t.at[again].set(t_again), status.at[again].set(s_again), steps.at[again].add(n_again)
+    rotations, rms = _finish(model, kinematics, residual.end_points, residual.fixed_joints, t, root_positions,
+                             root_rotations, targets, translations)
     return IKResult(t, rotations, status, rms, steps)
 
 

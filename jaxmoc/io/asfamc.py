@@ -13,9 +13,10 @@ import os
 
 import numpy as np
 
-from . import quaternions as quat
-from .errors import MotionFormatError
-from .skeleton import Motion, Skeleton, detect_cm_per_unit
+from .. import quaternions as quat
+from ..errors import MotionFormatError
+from ..skeleton import Motion, Skeleton, detect_cm_per_unit
+from .bvh import MAX_JOINT_FRAMES, MAX_JOINTS, VALUE_LIMIT, read_text, strip_bom
 
 __all__ = ["read_asf", "read_amc", "parse_asf", "parse_amc", "write_asf", "write_amc", "format_amc", "format_asf"]
 
@@ -32,13 +33,13 @@ def _acclaim_rotation(angles_rad: np.ndarray, axes: str) -> np.ndarray:
     angles_rad = np.asarray(angles_rad, np.float64)
     q = np.tile([1.0, 0.0, 0.0, 0.0], angles_rad.shape[:-1] + (1,))
     for i, a in enumerate(axes.upper()):
-        q = quat.multiply(quat._axis_quaternion("XYZ".index(a), angles_rad[..., i]), q)
+        q = quat.multiply(quat.axis_rotation("XYZ".index(a), angles_rad[..., i]), q)
     return q
 
 
 def _tokens(text: str):
-    """(line number, tokens) of non-empty, non-comment lines."""
-    for number, line in enumerate(text.splitlines(), start=1):
+    """(line number, tokens) of non-empty, non-comment lines (a leading byte order mark dropped)."""
+    for number, line in enumerate(strip_bom(text).splitlines(), start=1):
         if "#" in line:
             line = line[: line.index("#")]
         tokens = line.split()
@@ -48,14 +49,28 @@ def _tokens(text: str):
 
 def _numbers(tokens, path, line, what, count=None):
     try:
-        values = [float(t.strip("()")) for t in tokens]
+        stripped = [t.strip("()") for t in tokens]
+        if any("_" in t or not t.isascii() for t in stripped):  # float() takes '1_0' and non-ASCII digits
+            raise ValueError
+        values = [float(t) for t in stripped]
     except ValueError:
         raise MotionFormatError(path, line, f"{what}: expected numbers, found {' '.join(tokens)!r}") from None
     if count is not None and len(values) != count:
         raise MotionFormatError(path, line, f"{what}: expected {count} numbers, found {len(values)}")
-    if not np.all(np.isfinite(values)):
-        raise MotionFormatError(path, line, f"{what}: not a finite number")
+    bad = [t for t, v in zip(tokens, values) if not np.isfinite(v)]
+    if bad:
+        raise MotionFormatError(path, line, f"{what}: {bad[0]!r} is not a finite number")
+    big = [v for v in values if abs(v) > VALUE_LIMIT]
+    if big:
+        raise MotionFormatError(path, line, f"{what}: {big[0]:g} is out of range (more than {VALUE_LIMIT:g} in magnitude)")
     return values
+
+
+def _axis_order(token: str, path, line) -> str:
+    order = token.upper()
+    if sorted(order) != ["X", "Y", "Z"]:
+        raise MotionFormatError(path, line, f"axis order {token!r} is not a permutation of XYZ")
+    return order
 
 
 def parse_asf(text: str, path=None, cm_per_unit: float | None = None) -> Skeleton:
@@ -69,7 +84,10 @@ def parse_asf(text: str, path=None, cm_per_unit: float | None = None) -> Skeleto
             "orientation": [0.0] * 3}
     bones: dict[str, dict] = {}
     bone_order: list[str] = []
+    name_lines: dict[str, int] = {}
     hierarchy: dict[str, list[str]] = {}
+    parent_of: dict[str, tuple[str, int]] = {}  # child: (parent, line of the :hierarchy entry)
+    parent_lines: dict[str, int] = {}  # first :hierarchy line listing each parent
     section = None
     bone = None
     i = 0
@@ -96,7 +114,9 @@ def parse_asf(text: str, path=None, cm_per_unit: float | None = None) -> Skeleto
                 except KeyError as e:
                     raise MotionFormatError(path, number, f"unknown root channel {e.args[0]!r}") from None
             elif key == "axis":
-                root["axis"] = tokens[1].upper()
+                if len(tokens) != 2:
+                    raise MotionFormatError(path, number, "root axis needs an order such as XYZ")
+                root["axis"] = _axis_order(tokens[1], path, number)
             elif key in ("position", "orientation"):
                 root[key] = _numbers(tokens[1:], path, number, key, 3)
         elif section == ":bonedata":
@@ -108,13 +128,23 @@ def parse_asf(text: str, path=None, cm_per_unit: float | None = None) -> Skeleto
                 for field in ("direction", "length"):
                     if field not in bone:
                         raise MotionFormatError(path, bone["line"], f"bone {bone['name']!r} has no {field}")
+                if len(bones) >= MAX_JOINTS:
+                    raise MotionFormatError(path, number, f"more than {MAX_JOINTS} bones")
                 bones[bone["name"]] = bone
                 bone_order.append(bone["name"])
                 bone = None
             elif bone is None:
                 raise MotionFormatError(path, number, f"{key!r} outside a bone's begin/end")
             elif key == "name":
-                bone["name"] = tokens[1]
+                if len(tokens) != 2:
+                    raise MotionFormatError(path, number, "a bone name is one word")
+                name = tokens[1]
+                if name == "root":
+                    raise MotionFormatError(path, number, "a bone cannot be named 'root' (the name of the ASF root)")
+                if name in name_lines:
+                    raise MotionFormatError(path, number, f"duplicate bone name {name!r} (first at line {name_lines[name]})")
+                name_lines[name] = number
+                bone["name"] = name
             elif key == "direction":
                 bone["direction"] = _numbers(tokens[1:], path, number, "direction", 3)
             elif key == "length":
@@ -123,9 +153,7 @@ def parse_asf(text: str, path=None, cm_per_unit: float | None = None) -> Skeleto
                 if len(tokens) != 5:
                     raise MotionFormatError(path, number, "axis needs 3 angles and an order such as XYZ")
                 bone["axis"] = _numbers(tokens[1:4], path, number, "axis", 3)
-                bone["axis_order"] = tokens[4].upper()
-                if sorted(bone["axis_order"]) != ["X", "Y", "Z"]:
-                    raise MotionFormatError(path, number, f"axis order {tokens[4]!r} is not a permutation of XYZ")
+                bone["axis_order"] = _axis_order(tokens[4], path, number)
             elif key == "dof":
                 dofs = [t.lower() for t in tokens[1:]]
                 for d in dofs:
@@ -150,9 +178,20 @@ def parse_asf(text: str, path=None, cm_per_unit: float | None = None) -> Skeleto
                 parent = key
                 if parent != "root" and parent not in bones:
                     raise MotionFormatError(path, number, f"hierarchy names {parent!r}, which is not a bone")
+                parent_lines.setdefault(parent, number)
                 for child in tokens[1:]:
+                    if child == "root":
+                        raise MotionFormatError(path, number, "the root cannot be the child of a bone")
                     if child not in bones:
                         raise MotionFormatError(path, number, f"hierarchy names {child!r}, which is not a bone")
+                    if child == parent:
+                        raise MotionFormatError(path, number, f"bone {child!r} is listed as its own child (a cycle)")
+                    if child in parent_of:
+                        first, line = parent_of[child]
+                        raise MotionFormatError(
+                            path, number, f"bone {child!r} already has the parent {first!r} (line {line}); a bone has one parent"
+                        )
+                    parent_of[child] = (parent, number)
                     hierarchy.setdefault(parent, []).append(child)
         i += 1
     if bone is not None:
@@ -165,19 +204,20 @@ def parse_asf(text: str, path=None, cm_per_unit: float | None = None) -> Skeleto
     to_rad = np.deg2rad if degrees else (lambda x: np.asarray(x, np.float64))
     names = ["root"]
     parents = [-1]
-    order = []  # depth-first, parents first
-
-    def visit(name, parent_index):
-        for child in hierarchy.get(name, []):
-            names.append(child)
-            parents.append(parent_index)
-            order.append(child)
-            visit(child, len(names) - 1)
-
-    visit("root", 0)
-    unplaced = [b for b in bone_order if b not in names]
-    if unplaced:
-        raise MotionFormatError(path, bones[unplaced[0]]["line"], f"bone {unplaced[0]!r} is not in the :hierarchy")
+    order = []  # depth-first, parents first, children in the order listed
+    # An explicit stack: a deep chain must not hit Python's recursion limit. Every bone has at most
+    # one parent and the root none, so the walk from the root meets each bone once.
+    stack = [(child, 0) for child in reversed(hierarchy.get("root", []))]
+    while stack:
+        name, parent_index = stack.pop()
+        names.append(name)
+        parents.append(parent_index)
+        order.append(name)
+        here = len(names) - 1
+        stack.extend((child, here) for child in reversed(hierarchy.get(name, [])))
+    if len(names) <= len(bone_order):
+        placed = set(names)
+        _unplaced_error([b for b in bone_order if b not in placed][0], parent_of, parent_lines, bones, path)
     index = {n: i for i, n in enumerate(names)}
     offsets = np.zeros((len(names), 3))
     offsets[0] = root["position"]
@@ -217,17 +257,27 @@ def parse_asf(text: str, path=None, cm_per_unit: float | None = None) -> Skeleto
     return skeleton.replace(cm_per_unit=float(cm))
 
 
+def _unplaced_error(bone: str, parent_of, parent_lines, bones, path):
+    """Why a bone is not reached from the root: a cycle, or a branch hanging from no parent."""
+    seen, seen_set = [bone], {bone}
+    while seen[-1] in parent_of:
+        up = parent_of[seen[-1]][0]
+        if up in seen_set:  # a cycle: name it, at the line of its last-listed link
+            cycle = seen[seen.index(up):]
+            line = max(parent_of[b][1] for b in cycle)
+            names = " -> ".join(reversed(cycle + [cycle[0]]))
+            raise MotionFormatError(path, line, f"the :hierarchy has a cycle: {names}")
+        seen.append(up)
+        seen_set.add(up)
+    top = seen[-1]
+    if top in parent_lines:
+        raise MotionFormatError(path, parent_lines[top], f"bone {top!r} has children but no parent: it does not hang from root")
+    raise MotionFormatError(path, bones[top]["line"], f"bone {top!r} is not in the :hierarchy")
+
+
 def read_asf(path, cm_per_unit: float | None = None) -> Skeleton:
     """Read an ASF skeleton file."""
-    return parse_asf(_read_text(path), path, cm_per_unit)
-
-
-def _read_text(path) -> str:
-    try:
-        with open(path, "r", encoding="utf-8") as f:
-            return f.read()
-    except UnicodeDecodeError as e:
-        raise MotionFormatError(path, None, f"not a text file (byte {e.start} is not UTF-8)") from None
+    return parse_asf(read_text(path), path, cm_per_unit)
 
 
 def parse_amc(text: str, skeleton: Skeleton, path=None, frame_time: float = DEFAULT_AMC_FRAME_TIME) -> Motion:
@@ -238,6 +288,9 @@ def parse_amc(text: str, skeleton: Skeleton, path=None, frame_time: float = DEFA
     index = {n: i for i, n in enumerate(skeleton.names)}
     dofs = asf["dofs"]
     frames: list[dict[int, list[float]]] = []
+    bone_lines: dict[int, int] = {}  # bone: its line in the current frame
+    frame_number = frame_line = None  # the current frame's number as the file gives it, and its line
+    max_frames = max(1, MAX_JOINT_FRAMES // skeleton.num_joints)
     degrees = asf["degrees"]
     for number, tokens in _tokens(text):
         key = tokens[0]
@@ -247,18 +300,35 @@ def parse_amc(text: str, skeleton: Skeleton, path=None, frame_time: float = DEFA
             elif key.upper() == ":DEGREES":
                 degrees = True
             continue
-        if len(tokens) == 1 and tokens[0].isdigit():
-            if frames and len(frames[-1]) != len(index):
-                missing = [n for n, i in index.items() if i not in frames[-1] and dofs[i]]
-                if missing:
-                    raise MotionFormatError(path, number, f"frame {len(frames)} lacks bone {missing[0]!r}")
+        if len(tokens) == 1 and key.isascii() and key.isdigit():
+            n = int(key)
+            if frames:
+                if len(frames[-1]) != len(index):
+                    missing = [b for b, i in index.items() if i not in frames[-1] and dofs[i]]
+                    if missing:
+                        raise MotionFormatError(path, number, f"frame {frame_number} lacks bone {missing[0]!r}")
+                if n != frame_number + 1:
+                    what = "repeats" if n == frame_number else "skips" if n > frame_number else "goes back"
+                    raise MotionFormatError(
+                        path, number, f"frame number {n} after frame {frame_number} {what}: frames must be numbered consecutively"
+                    )
+            if len(frames) >= max_frames:
+                raise MotionFormatError(path, number, f"more than {max_frames} frames of {skeleton.num_joints} bones "
+                                        f"({MAX_JOINT_FRAMES} joint-frames is the most a motion may hold)")
+            frame_number, frame_line = n, number
             frames.append({})
+            bone_lines = {}
             continue
         if not frames:
             raise MotionFormatError(path, number, f"{key!r} before the first frame number")
         if key not in index:
             raise MotionFormatError(path, number, f"bone {key!r} is not in the ASF skeleton")
         j = index[key]
+        if j in bone_lines:
+            raise MotionFormatError(
+                path, number, f"bone {key!r} is listed twice in frame {frame_number} (first at line {bone_lines[j]})"
+            )
+        bone_lines[j] = number
         values = _numbers(tokens[1:], path, number, f"bone {key!r}")
         if len(values) != len(dofs[j]):
             raise MotionFormatError(
@@ -270,7 +340,7 @@ def parse_amc(text: str, skeleton: Skeleton, path=None, frame_time: float = DEFA
     last = frames[-1]
     missing = [n for n, i in index.items() if i not in last and dofs[i]]
     if missing:
-        raise MotionFormatError(path, None, f"last frame ({len(frames)}) lacks bone {missing[0]!r}: truncated file?")
+        raise MotionFormatError(path, frame_line, f"last frame ({frame_number}) lacks bone {missing[0]!r}: truncated file?")
 
     t = len(frames)
     j_count = skeleton.num_joints
@@ -296,7 +366,7 @@ def parse_amc(text: str, skeleton: Skeleton, path=None, frame_time: float = DEFA
 
 def read_amc(path, skeleton: Skeleton, frame_time: float = DEFAULT_AMC_FRAME_TIME) -> Motion:
     """Read an AMC motion for an ASF ``skeleton`` (see :func:`read_asf`)."""
-    return parse_amc(_read_text(path), skeleton, path, frame_time)
+    return parse_amc(read_text(path), skeleton, path, frame_time)
 
 
 def _acclaim_angles(q: np.ndarray, axes: str) -> np.ndarray:

@@ -1,0 +1,198 @@
+"""The decoder: ``.jmoc`` bytes -> stored trajectories (:func:`read`) -> IK -> Motion
+(:func:`reconstruct`). :func:`read` validates every length against the header and the caps in
+:data:`~jaxmoc.codec.header.LIMITS` before allocating."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+from .. import quaternions as quat
+from ..bitstream import decode_varints, unpack
+from ..errors import JmocFormatError
+from ..ik import IKOptions, IKResult, solve_ik
+from ..io.asfamc import project_to_dofs
+from ..io.bvh import project_to_channels
+from ..kinematics import Kinematics
+from ..pga import PoseModel
+from ..pyramid import from_codes, synthesize
+from ..skeleton import Motion, Skeleton
+from .header import LIMITS, parse_skeleton_text, read_meta, require
+from .layout import Layout
+from .model import ModelCodes, dequantize_model
+
+__all__ = ["Stored", "Decoded", "read", "reconstruct", "decode", "decompress", "describe", "describe_file",
+           "geodesic_bucket"]
+
+
+@dataclasses.dataclass
+class Stored:
+    """What a ``.jmoc`` file stores, decoded up to (not including) the IK: the editable form.
+
+    Attributes:
+        skeleton, model: the skeleton and the dequantized pose model.
+        root_positions: ``(T, 3)``; chain_rotations: ``(T, F, 4)`` rotations of ``chain`` joints.
+        targets: ``(T, E, 3)`` end-joint global trajectories of ``end_points``.
+        translations: ``(T, J, 3)`` local translations when the source animates inner offsets.
+    """
+
+    skeleton: Skeleton
+    model: PoseModel
+    frame_time: float
+    root_positions: np.ndarray
+    chain: tuple[int, ...]
+    chain_rotations: np.ndarray
+    end_points: tuple[int, ...]
+    targets: np.ndarray
+    translations: np.ndarray | None
+    meta: dict
+    edited: np.ndarray | None = None  # (T, E) bool: targets an edit changed (see jaxmoc.editing)
+    original_targets: np.ndarray | None = None  # the targets as read, kept by the first edit
+
+    def fk_translations(self) -> np.ndarray | None:
+        """``(T, J, 3)`` local translations for FK (the root's entry is its position), or None."""
+        if self.translations is None:
+            return None
+        translations = np.array(self.translations)
+        translations[:, 0] = self.root_positions
+        return translations
+
+
+@dataclasses.dataclass
+class Decoded:
+    """A decoded file: the motion, and how the decode went."""
+
+    motion: Motion
+    ik: IKResult
+    end_points: tuple[int, ...]
+    targets: np.ndarray  # (T, E, 3) decoded end-joint trajectories
+    decode_s: float
+    meta: dict
+
+
+def read(data: bytes, path=None) -> Stored:
+    """Parse and validate ``.jmoc`` bytes and rebuild every stored trajectory (no IK yet)."""
+    sections = unpack(data, path)
+    meta = read_meta(sections, path)
+    meta_offset = sections[b"META"][1]
+    skel_raw, skel_offset = sections[b"SKEL"]
+    try:
+        skel_text = skel_raw.decode()
+    except UnicodeDecodeError:
+        raise JmocFormatError(path, skel_offset, "skeleton section is not text") from None
+    skeleton = parse_skeleton_text(skel_text, meta["format"], meta["cm_per_unit"], path, skel_offset)
+    require(skeleton.num_joints <= LIMITS["joints"], path, skel_offset, "absurd joint count")
+    frames = int(meta["frames"])
+    mm, tr = meta["model"], meta["tracks"]
+    chain, joints, animated = tuple(tr["chain"]), tuple(mm["joints"]), tuple(tr["animated"])
+    end_points = tuple(tr["end_points"])
+    j_count = skeleton.num_joints
+    require(sorted(chain + joints) == list(range(j_count)), path, meta_offset,
+            "model and chain joints do not cover the skeleton")
+    require(all(0 <= e < skeleton.num_points for e in end_points), path, meta_offset, "end point out of range")
+    require(all(0 < a < j_count for a in animated), path, meta_offset, "animated joint out of range")
+    active = np.asarray(mm["active"], np.int64)
+    n = len(joints)
+    require(active.size <= n and (active.size == 0 or (active.min() >= 0 and active.max() < n)), path, meta_offset,
+            "active joints out of range")
+
+    layout = Layout.of(frames, int(tr["levels"]), int(tr["drop"]), n, int(mm["k"]), active.size, len(chain),
+                       len(animated), len(end_points))
+    expected = layout.count()
+    code_raw, code_offset = sections[b"CODE"]
+    require(expected <= len(code_raw), path, code_offset,
+            f"code section holds fewer than the {expected} integers the header implies")
+    mean_codes, geo_codes, track_codes = layout.unflatten(decode_varints(code_raw, expected, path, code_offset))
+    model = dequantize_model(ModelCodes(mean_codes, active, geo_codes, np.asarray(mm["variances"], np.float32)),
+                             joints, mm["form"], mm["model_step"], mm["mean_step_deg"])
+
+    steps = tr["steps"]
+    tracks = iter(track_codes)
+    decoded = {}
+    for group in layout.groups:
+        out = []
+        for _ in range(group.count):
+            coarse, details = next(tracks)
+            step = steps[group.step]
+            pyr = from_codes(coarse, details, frames, group.space, step, step)
+            # NumPy evaluation of the same pyramid code: no per-length compile on the CLI path.
+            pyr = type(pyr)(np.asarray(pyr.coarse, np.float64), tuple(np.asarray(d, np.float64) for d in pyr.details),
+                            pyr.length, pyr.space)
+            out.append(synthesize(pyr))
+        decoded[group.name] = np.stack(out, axis=1)  # (T, count, D)
+
+    translations = None
+    if tr["translations"]:
+        translations = np.broadcast_to(skeleton.offsets, (frames, j_count, 3)).copy()
+        if animated:
+            translations[:, list(animated)] = decoded["translations"]
+    return Stored(skeleton, model, meta["frame_time"], decoded["root"][:, 0], chain, decoded["chain"], end_points,
+                  decoded["ends"], translations, meta)
+
+
+def geodesic_bucket(k: int) -> int:
+    """Solve with k padded to a multiple of 4 (8 past 16), so nearby k share one executable."""
+    return k if k <= 4 else (4 * math.ceil(k / 4) if k <= 16 else 8 * math.ceil(k / 8))
+
+
+def reconstruct(stored: Stored, ik_options: IKOptions | None = None, t0=None) -> tuple[Motion, IKResult]:
+    """IK from stored (or edited) trajectories to a :class:`Motion` in the source's layout.
+
+    ``t0`` (``(T, k')``, ``k' <= k``) starts every frame there instead of coarse to fine.
+    """
+    skeleton = stored.skeleton
+    k = stored.model.k
+    options = IKOptions(**stored.meta["ik"]) if ik_options is None else ik_options
+    translations = stored.fk_translations()
+    kin = Kinematics.from_skeleton(skeleton)
+    bucket = geodesic_bucket(k)
+    if t0 is not None:
+        t0 = jnp.pad(jnp.asarray(t0, jnp.float32), ((0, 0), (0, bucket - t0.shape[1])))
+    result = solve_ik(stored.model.padded(bucket), kin, stored.end_points, stored.root_positions,
+                      stored.chain_rotations, stored.targets, height=skeleton.height(), fixed_joints=stored.chain,
+                      options=options, t0=t0,
+                      translations=None if translations is None else jnp.asarray(translations, jnp.float32))
+    rotations = quat.make_continuous(quat.normalize(np.asarray(result.rotations, np.float64)), axis=0)
+    motion = Motion(skeleton, stored.frame_time, stored.root_positions, rotations, translations)
+    # what the source format can hold is what the decoder returns (and what metrics measure)
+    motion = project_to_dofs(motion) if skeleton.source_format == "asf" else project_to_channels(motion)
+    return motion, IKResult(result.t[:, :k], result.rotations, result.status, result.residual, result.steps)
+
+
+def decode(data: bytes, path=None, ik_options: IKOptions | None = None) -> Decoded:
+    """Decode ``.jmoc`` bytes to a :class:`Decoded` (motion, IK status, decoded trajectories)."""
+    start = time.perf_counter()
+    stored = read(data, path)
+    motion, result = reconstruct(stored, ik_options)
+    return Decoded(motion, result, stored.end_points, stored.targets, time.perf_counter() - start, stored.meta)
+
+
+def decompress(data: bytes, path=None) -> Motion:
+    """``.jmoc`` bytes to a :class:`Motion`."""
+    return decode(data, path).motion
+
+
+def describe(data: bytes, path=None) -> str:
+    """A summary of a ``.jmoc`` file from its header (no decode)."""
+    sections = unpack(data, path)
+    meta = read_meta(sections, path)
+    mm, tr = meta["model"], meta["tracks"]
+    lines = [
+        f"{path or '<bytes>'}: jaxmoc file, format version 1, {len(data)} bytes",
+        f"  frames      {meta['frames']} at {1 / meta['frame_time']:.3f} fps",
+        f"  skeleton    {meta['format']}, {len(mm['joints']) + len(tr['chain'])} joints, unit {meta['cm_per_unit']:.4g} cm",
+        f"  pose model  k = {mm['k']} ({mm['form']} form), {len(mm['active'])} of {len(mm['joints'])} joints move",
+        f"  tracks      {len(tr['end_points'])} end joints, root chain of {len(tr['chain'])}, "
+        f"{tr['levels']} pyramid levels, {tr['drop']} dropped",
+        "  sections    " + ", ".join(f"{t.decode()} {len(p)} B raw" for t, (p, _) in sections.items()),
+    ]
+    return "\n".join(lines)
+
+
+def describe_file(path) -> str:
+    return describe(Path(path).read_bytes(), path)

@@ -1,0 +1,161 @@
+"""The file's layout in one place: which joints are tracks, which tracks there are, and where
+every integer of the ``CODE`` section comes from.
+
+The encoder writes from :class:`Layout` and the reader reads from it, so a new track kind is one
+more :class:`TrackGroup` in :meth:`Layout.of` (plus the code that produces and consumes its samples).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..pyramid import level_sizes, max_levels
+from ..skeleton import Motion, Skeleton
+
+__all__ = ["Split", "split_motion", "TrackGroup", "Layout", "default_levels"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Split:
+    """Which joints the pose model covers and which are coded as tracks.
+
+    Attributes:
+        chain: the *root chain* (the root, or a placeholder root down to the joint carrying the
+            body's position), whose rotations are tracks.
+        model_joints: every other joint, in skeleton order: the pose model's joints.
+        animated: inner joints whose translations are animated (tracks).
+        skeleton: the skeleton with constant channel translations folded into its offsets.
+    """
+
+    chain: tuple[int, ...]
+    model_joints: tuple[int, ...]
+    animated: tuple[int, ...]
+    skeleton: Skeleton
+
+
+def split_motion(motion: Motion) -> Split:
+    """The :class:`Split` of a motion (DESIGN.md §1, encode step 1)."""
+    s = motion.skeleton
+    h = s.height()
+    anim = None
+    offsets = s.offsets.copy()
+    if motion.joint_translations is not None:
+        tr = motion.joint_translations
+        anim = np.ptp(tr, axis=0).max(axis=-1) > 1e-6 * h
+        anim[0] = False
+        constant = s.has_position_channels() & ~anim
+        constant[0] = False
+        offsets[constant] = tr[0, constant]
+    chain = s.root_chain(anim)
+    animated = tuple(int(j) for j in np.nonzero(anim)[0]) if anim is not None else ()
+    model_joints = tuple(j for j in range(s.num_joints) if j not in chain)
+    return Split(chain, model_joints, animated, s.replace(offsets=offsets))
+
+
+def default_levels(frames: int) -> int:
+    """Pyramid levels when the settings name none: all but the last two."""
+    return max(0, max_levels(frames) - 2)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackGroup:
+    """Tracks of one kind, coded alike.
+
+    Attributes:
+        name: ``"root"`` (root position), ``"chain"`` (root-chain rotations), ``"translations"``
+            (animated inner translations) or ``"ends"`` (end-point global positions).
+        space: ``"euclidean"`` (samples in R^3) or ``"quaternion"`` (coded as rotation vectors).
+        step: the key of its quantization step in the header's ``steps``.
+        count: tracks in the group.
+    """
+
+    name: str
+    space: str
+    step: str
+    count: int
+
+    #: coded components per sample (positions, or rotation vectors for quaternion tracks)
+    dim = 3
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    """The order and shape of every integer in the ``CODE`` section.
+
+    In order: the mean pose as rotation vectors ``(n, 3)``; the geodesics ``(k, active, 3)``; per
+    track (groups in order), its coarsest samples component-major ``(3, n_L)``; then per kept detail
+    level (coarsest first), per track, the details component-major ``(3, n_odd)``.
+    """
+
+    frames: int
+    levels: int
+    drop: int
+    model_joints: int
+    geodesics: int
+    active: int
+    groups: tuple[TrackGroup, ...]
+
+    @classmethod
+    def of(cls, frames: int, levels: int, drop: int, model_joints: int, geodesics: int, active: int,
+           chain: int, animated: int, end_points: int) -> "Layout":
+        """The layout of a file; the track groups and their order are defined here and nowhere else."""
+        groups = [TrackGroup("root", "euclidean", "root", 1), TrackGroup("chain", "quaternion", "rotation", chain)]
+        if animated:
+            groups.append(TrackGroup("translations", "euclidean", "root", animated))
+        groups.append(TrackGroup("ends", "euclidean", "position", end_points))
+        return cls(frames, levels, drop, model_joints, geodesics, active, tuple(groups))
+
+    @property
+    def num_tracks(self) -> int:
+        return sum(g.count for g in self.groups)
+
+    def track_groups(self) -> list[TrackGroup]:
+        """The group of each track, in code order."""
+        return [g for g in self.groups for _ in range(g.count)]
+
+    def coarse_size(self) -> int:
+        return level_sizes(self.frames, self.levels)[-1]
+
+    def detail_sizes(self) -> list[int]:
+        """Odd samples per detail level, coarsest first (all ``levels``, dropped ones included)."""
+        sizes = level_sizes(self.frames, self.levels)
+        return [sizes[self.levels - 1 - i] - sizes[self.levels - i] for i in range(self.levels)]
+
+    def count(self) -> int:
+        """Integers in the ``CODE`` section."""
+        samples = self.coarse_size() + sum(self.detail_sizes()[: self.levels - self.drop])
+        components = sum(g.count * g.dim for g in self.groups)
+        return self.model_joints * 3 + self.geodesics * self.active * 3 + components * samples
+
+    def flatten(self, mean_codes, geodesic_codes, track_codes) -> np.ndarray:
+        """One int64 stream from the model codes and per-track ``(coarse (n_L, 3), details)``,
+        details coarsest first (at least the kept levels)."""
+        streams = [np.asarray(mean_codes).reshape(-1), np.asarray(geodesic_codes).reshape(-1)]
+        streams += [np.asarray(coarse).T.reshape(-1) for coarse, _ in track_codes]
+        for level in range(self.levels - self.drop):
+            streams += [np.asarray(details[level]).T.reshape(-1) for _, details in track_codes]
+        return np.concatenate([np.asarray(x, np.int64) for x in streams])
+
+    def unflatten(self, codes: np.ndarray):
+        """The inverse of :meth:`flatten`: ``(mean (n, 3), geodesics (k, active, 3), tracks)``, each
+        track ``(coarse (n_L, 3), details)`` with ``None`` for the dropped (finest) levels."""
+        pos = 0
+
+        def take(count, shape):
+            nonlocal pos
+            out = codes[pos : pos + count].reshape(shape)
+            pos += count
+            return out
+
+        n, k, active = self.model_joints, self.geodesics, self.active
+        mean = take(n * 3, (n, 3))
+        geodesics = take(k * active * 3, (k, active, 3))
+        groups = self.track_groups()
+        coarse = [take(self.coarse_size() * g.dim, (g.dim, self.coarse_size())).T for g in groups]
+        details = [[] for _ in groups]
+        for level, odd in enumerate(self.detail_sizes()[: self.levels - self.drop]):
+            for i, g in enumerate(groups):
+                details[i].append(take(odd * g.dim, (g.dim, odd)).T)
+        return mean, geodesics, [(c, tuple(d) + (None,) * self.drop) for c, d in zip(coarse, details)]

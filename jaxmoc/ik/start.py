@@ -1,0 +1,71 @@
+"""Where each frame's IK solve starts: small strategies behind one interface.
+
+A strategy is called with ``solve(max_steps, t_start, frames) -> (t, status, steps)`` (the
+vmapped, chunked LM over the clip's frames, or over the subset ``frames`` indexes), the frame count
+and ``k``, and returns ``(t_start, max_steps, extra_steps)`` for the main solve of every frame:
+the start coordinates ``(T, k)``, that solve's step budget, and the steps already spent per frame
+``(T,)`` (or 0). A vmapped solve runs until its slowest frame is done, so a good start for every
+frame saves more than it costs.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["StartStrategy", "ColdStart", "GivenStart", "CoarseToFine", "interpolate_keys"]
+
+
+class StartStrategy(eqx.Module):
+    """Interface: ``strategy(solve, n, k) -> (t_start (n, k), max_steps, extra_steps)``."""
+
+    def __call__(self, solve, n: int, k: int):
+        raise NotImplementedError
+
+
+class ColdStart(StartStrategy):
+    """Every frame from ``t = 0`` (the mean pose) with ``max_steps``."""
+
+    max_steps: int = eqx.field(static=True)
+
+    def __call__(self, solve, n: int, k: int):
+        return jnp.zeros((n, k), jnp.float32), self.max_steps, 0
+
+
+class GivenStart(StartStrategy):
+    """Every frame from given coordinates ``t0 (T, k)`` with ``max_steps``."""
+
+    t0: jax.Array
+    max_steps: int = eqx.field(static=True)
+
+    def __call__(self, solve, n: int, k: int):
+        return jnp.asarray(self.t0, jnp.float32), self.max_steps, 0
+
+
+class CoarseToFine(StartStrategy):
+    """Every ``stride``-th frame (and the last) solved from ``t = 0`` with ``key_steps``, their
+    coordinates interpolated linearly to every frame, then ``refine_steps`` for all frames."""
+
+    stride: int = eqx.field(static=True)
+    key_steps: int = eqx.field(static=True)
+    refine_steps: int = eqx.field(static=True)
+
+    def __call__(self, solve, n: int, k: int):
+        keys = np.unique(np.append(np.arange(0, n, self.stride), n - 1))
+        key_t, _, key_steps = solve(self.key_steps, jnp.zeros((len(keys), k), jnp.float32), keys)
+        extra = jnp.zeros((n,), key_steps.dtype).at[keys].add(key_steps)
+        return interpolate_keys(key_t, keys, n), self.refine_steps, extra
+
+
+def interpolate_keys(key_t: jax.Array, key_index: np.ndarray, n: int) -> jax.Array:
+    """Piecewise-linear interpolation of key-frame coordinates ``(K, k)`` to all ``n`` frames."""
+    frames = np.arange(n)
+    right = np.clip(np.searchsorted(key_index, frames, side="right"), 1, len(key_index) - 1)
+    left = right - 1
+    if len(key_index) == 1:
+        return jnp.repeat(key_t[:1], n, axis=0)
+    span = key_index[right] - key_index[left]
+    w = np.clip((frames - key_index[left]) / span, 0.0, 1.0)[:, None].astype(np.float32)
+    return key_t[left] * (1 - w) + key_t[right] * w

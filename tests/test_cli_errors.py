@@ -1,0 +1,428 @@
+"""Every error of the command line, in-process: one line, exit 2, no traceback, nothing written.
+
+Each case builds its files in ``tmp_path`` and runs ``jaxmoc.cli.main``. The checks of paths come
+before any work, so the expensive steps (encode, rate control, IK, evaluation) are replaced by a
+function that fails the test: a case passes only if the CLI refused before starting the work.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import jaxmoc
+import jaxmoc.cli
+from jaxmoc.codec import CodecSettings, encode
+
+from helpers import ROOT
+
+WALK = jaxmoc.sample_path("walk")
+RUN_AMC, RUN_ASF = jaxmoc.io.SAMPLES["run"]
+CACHE = os.environ.get("JAXMOC_CACHE", str(ROOT / ".jax_cache"))
+
+#: The work each verb does after its checks; none of it may start in these tests.
+WORK = [("jaxmoc.api", "encode_motion"), ("jaxmoc.api", "evaluate"), ("jaxmoc.codec", "encode"),
+        ("jaxmoc.codec", "reconstruct"), ("jaxmoc.codec", "decode"), ("jaxmoc.rate", "choose_settings"),
+        ("jaxmoc.editing", "apply"), ("jaxmoc.editing", "to_jmoc"), ("jaxmoc.plotting", "rate_distortion_figure")]
+
+
+@pytest.fixture(scope="module")
+def jmoc_bytes():
+    """A small valid .jmoc of the walk (encode only, no IK)."""
+    motion = jaxmoc.load(WALK)
+    return encode(motion, CodecSettings(geodesics=4, drop_levels=3, position_step_cm=2.0)).data
+
+
+@pytest.fixture(autouse=True)
+def no_work(monkeypatch):
+    import importlib
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the CLI started the work before its checks failed")
+
+    for module, name in WORK:
+        monkeypatch.setattr(importlib.import_module(module), name, refuse)
+    monkeypatch.setenv("JAXMOC_CACHE", CACHE)  # main() turns the cache on: keep the tests' one
+
+
+def _deny(monkeypatch, path, mode):
+    """``os.access`` says no to ``mode`` on ``path`` (tests run as root, where chmod does not stop I/O)."""
+    real = os.access
+    target = os.path.realpath(path)
+
+    def access(p, m, *args, **kwargs):
+        if m & mode and os.path.realpath(p) == target:
+            return False
+        return real(p, m, *args, **kwargs)
+
+    monkeypatch.setattr(os, "access", access)
+
+
+def _walk(tmp):
+    p = tmp / "walk.bvh"
+    shutil.copyfile(WALK, p)
+    return p
+
+
+def _jmoc(tmp, data, name="walk.jmoc"):
+    p = tmp / name
+    p.write_bytes(data)
+    return p
+
+
+def _motion_lines(path):
+    lines = path.read_text().splitlines(keepends=True)
+    start = next(i for i, line in enumerate(lines) if line.startswith("MOTION")) + 3  # MOTION, Frames, Frame Time
+    return lines, start
+
+
+# Each case: (tmp_path, jmoc_bytes, monkeypatch) -> (argv, what the one line must contain: the
+# offending path, or a tuple of it and other words).
+# ``tmp_path`` is the working directory.
+
+def c_skeleton_missing(tmp, data, mp):
+    return ["compress", _walk(tmp), tmp / "out.jmoc", "--skeleton", tmp / "nope.asf"], tmp / "nope.asf"
+
+
+def c_skeleton_directory(tmp, data, mp):
+    (tmp / "sk.asf").mkdir()
+    return ["compress", _walk(tmp), tmp / "out.jmoc", "--skeleton", tmp / "sk.asf"], tmp / "sk.asf"
+
+
+def c_info_skeleton_missing(tmp, data, mp):
+    amc = tmp / "09_06_run.amc"
+    shutil.copyfile(RUN_AMC, amc)
+    return ["info", amc, "--skeleton", tmp / "09.asf"], tmp / "09.asf"
+
+
+def c_output_dir_missing(tmp, data, mp):
+    return ["compress", _walk(tmp), tmp / "nodir" / "out.jmoc"], tmp / "nodir"
+
+
+def c_output_dir_readonly(tmp, data, mp):
+    (tmp / "ro").mkdir()
+    _deny(mp, tmp / "ro", os.W_OK)
+    return ["compress", _walk(tmp), tmp / "ro" / "out.jmoc"], tmp / "ro"
+
+
+def c_output_under_file(tmp, data, mp):
+    (tmp / "afile").write_text("x")
+    return ["compress", _walk(tmp), tmp / "afile" / "out.jmoc"], tmp / "afile"
+
+
+def c_output_is_directory(tmp, data, mp):
+    (tmp / "out.jmoc").mkdir()
+    return ["compress", _walk(tmp), tmp / "out.jmoc"], tmp / "out.jmoc"
+
+
+def c_output_is_directory_force(tmp, data, mp):
+    (tmp / "out.jmoc").mkdir()
+    return ["compress", _walk(tmp), tmp / "out.jmoc", "--force"], tmp / "out.jmoc"
+
+
+def c_output_exists(tmp, data, mp):
+    (tmp / "out.jmoc").write_bytes(b"keep me")
+    return ["compress", _walk(tmp), tmp / "out.jmoc"], (tmp / "out.jmoc", "--force")
+
+
+def c_input_missing(tmp, data, mp):
+    return ["compress", tmp / "nope.bvh", tmp / "out.jmoc"], tmp / "nope.bvh"
+
+
+def c_input_directory(tmp, data, mp):
+    (tmp / "d.bvh").mkdir()
+    return ["compress", tmp / "d.bvh", tmp / "out.jmoc"], tmp / "d.bvh"
+
+
+def c_input_unreadable(tmp, data, mp):
+    walk = _walk(tmp)
+    _deny(mp, walk, os.R_OK)
+    return ["compress", walk, tmp / "out.jmoc"], walk
+
+
+def c_output_is_input(tmp, data, mp):
+    walk = _walk(tmp)
+    return ["compress", walk, walk, "--force"], walk
+
+
+def c_output_is_input_dot_spelling(tmp, data, mp):
+    _walk(tmp)
+    (tmp / "sub").mkdir()
+    return ["compress", "./walk.bvh", tmp / "sub" / ".." / "walk.bvh", "--force"], "walk.bvh"
+
+
+def c_output_is_input_symlink(tmp, data, mp):
+    walk = _walk(tmp)
+    (tmp / "link.bvh").symlink_to(walk)
+    return ["compress", walk, tmp / "link.bvh", "--force"], tmp / "link.bvh"
+
+
+def c_compress_suffix(tmp, data, mp):
+    return ["compress", _walk(tmp), tmp / "out.bvh"], (tmp / "out.bvh", ".jmoc")
+
+
+def c_decompress_suffix(tmp, data, mp):
+    return ["decompress", _jmoc(tmp, data), tmp / "out.jmoc"], (tmp / "out.jmoc", ".bvh or .amc")
+
+
+def c_edit_suffix(tmp, data, mp):
+    return ["edit", _jmoc(tmp, data), tmp / "out.txt", "--pin-feet"], (tmp / "out.txt", ".jmoc, .bvh or .amc")
+
+
+def c_plot_suffix(tmp, data, mp):
+    return ["eval", _walk(tmp), "--plot", tmp / "rd.pdf"], (tmp / "rd.pdf", ".png")
+
+
+def c_decompress_input_missing(tmp, data, mp):
+    return ["decompress", tmp / "nope.jmoc", tmp / "out.bvh"], tmp / "nope.jmoc"
+
+
+def c_decompress_dir_missing(tmp, data, mp):
+    return ["decompress", _jmoc(tmp, data), tmp / "nodir" / "out.bvh"], tmp / "nodir"
+
+
+def c_decompress_output_is_directory_force(tmp, data, mp):
+    (tmp / "out.bvh").mkdir()
+    return ["decompress", _jmoc(tmp, data), tmp / "out.bvh", "--force"], tmp / "out.bvh"
+
+
+def c_decompress_output_exists(tmp, data, mp):
+    (tmp / "out.bvh").write_text("keep me")
+    return ["decompress", _jmoc(tmp, data), tmp / "out.bvh"], (tmp / "out.bvh", "--force")
+
+
+def c_decompress_output_is_input(tmp, data, mp):
+    jmoc = _jmoc(tmp, data)
+    return ["decompress", jmoc, jmoc, "--force"], jmoc
+
+
+def c_decompress_amc_asf_exists(tmp, data, mp):
+    (tmp / "out.asf").write_text("keep me")
+    return ["decompress", _jmoc(tmp, data), tmp / "out.amc"], tmp / "out.asf"
+
+
+def c_decompress_amc_of_bvh_source(tmp, data, mp):
+    return ["decompress", _jmoc(tmp, data), tmp / "out.amc"], tmp / "out.amc"
+
+
+def c_edit_output_is_input(tmp, data, mp):
+    jmoc = _jmoc(tmp, data)
+    return ["edit", jmoc, jmoc, "--offset-root", "0", "0", "1", "--force"], jmoc
+
+
+def c_edit_output_is_input_symlink(tmp, data, mp):
+    jmoc = _jmoc(tmp, data)
+    (tmp / "link.jmoc").symlink_to(jmoc)
+    return ["edit", jmoc, tmp / "link.jmoc", "--pin-feet", "--force"], tmp / "link.jmoc"
+
+
+def c_edit_input_missing(tmp, data, mp):
+    return ["edit", tmp / "nope.jmoc", tmp / "out.bvh", "--pin-feet"], tmp / "nope.jmoc"
+
+
+def c_edit_dir_readonly(tmp, data, mp):
+    (tmp / "ro").mkdir()
+    _deny(mp, tmp / "ro", os.W_OK)
+    return ["edit", _jmoc(tmp, data), tmp / "ro" / "out.jmoc", "--pin-feet"], tmp / "ro"
+
+
+def c_edit_nothing_given(tmp, data, mp):
+    return ["edit", _jmoc(tmp, data), tmp / "out.bvh"], "--pin-feet"
+
+
+def c_eval_input_missing(tmp, data, mp):
+    return ["eval", _walk(tmp), tmp / "nope.bvh"], tmp / "nope.bvh"
+
+
+def c_plot_dir_missing(tmp, data, mp):
+    return ["eval", _walk(tmp), "--plot", tmp / "nodir" / "rd.png"], tmp / "nodir"
+
+
+def c_plot_exists(tmp, data, mp):
+    (tmp / "rd.png").write_bytes(b"keep me")
+    return ["eval", _walk(tmp), "--plot", tmp / "rd.png"], (tmp / "rd.png", "--force")
+
+
+def c_plot_is_input(tmp, data, mp):
+    (tmp / "walk.png").symlink_to(_walk(tmp))
+    return ["eval", tmp / "walk.bvh", "--plot", tmp / "walk.png", "--force"], tmp / "walk.png"
+
+
+def c_demo_output_is_file(tmp, data, mp):
+    (tmp / "demo").write_text("keep me")
+    return ["demo", "--output", tmp / "demo"], tmp / "demo"
+
+
+def c_demo_output_under_file(tmp, data, mp):
+    (tmp / "afile").write_text("keep me")
+    return ["demo", "--output", tmp / "afile" / "demo"], tmp / "afile"
+
+
+def c_demo_parent_readonly(tmp, data, mp):
+    (tmp / "ro").mkdir()
+    _deny(mp, tmp / "ro", os.W_OK)
+    return ["demo", "--output", tmp / "ro" / "a" / "demo"], tmp / "ro"
+
+
+def c_demo_outputs_exist(tmp, data, mp):
+    (tmp / "demo").mkdir()
+    (tmp / "demo" / "131_02_walk.jmoc").write_bytes(b"keep me")
+    return ["demo", "--output", tmp / "demo"], (tmp / "demo" / "131_02_walk.jmoc", "--force")
+
+
+def c_amc_without_asf(tmp, data, mp):
+    amc = tmp / "09_06_run.amc"
+    shutil.copyfile(RUN_AMC, amc)
+    return ["compress", amc, tmp / "out.jmoc"], (amc, "--skeleton SUBJECT.asf")
+
+
+def c_asf_as_input(tmp, data, mp):
+    asf = tmp / "09.asf"
+    shutil.copyfile(RUN_ASF, asf)
+    return ["compress", asf, tmp / "out.jmoc"], (asf, f"--skeleton {asf}")
+
+
+def c_read_oserror(tmp, data, mp):
+    walk = _walk(tmp)
+
+    def load(path, *args, **kwargs):
+        raise OSError(errno.EIO, os.strerror(errno.EIO), str(path))
+
+    mp.setattr(jaxmoc.io, "load", load)
+    return ["info", walk], f"{walk}: {os.strerror(errno.EIO)}"
+
+
+def c_write_oserror(tmp, data, mp):
+    import types
+
+    out = tmp / "out.jmoc"
+
+    def encode_motion(motion, *args, **kwargs):
+        return types.SimpleNamespace(data=b"x" * 100, settings=CodecSettings())
+
+    def atomic_write(path, *args, **kwargs):  # the temporary file beside the output fills the disk
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(Path(path).parent / f".{Path(path).name}.k2j4.part"))
+
+    mp.setattr(jaxmoc.api, "encode_motion", encode_motion)
+    mp.setattr(jaxmoc.io, "atomic_write", atomic_write)
+    return ["compress", _walk(tmp), out], f"{out}: {os.strerror(errno.ENOSPC)}"
+
+
+def c_bvh_truncated_motion(tmp, data, mp):
+    lines, start = _motion_lines(WALK)
+    bad = tmp / "trunc.bvh"
+    bad.write_text("".join(lines[: start + 600]))  # says 1247 frames, holds 600
+    return ["compress", bad, tmp / "out.jmoc"], f"{bad}:"
+
+
+def c_bvh_not_a_number(tmp, data, mp):
+    lines, start = _motion_lines(WALK)
+    values = lines[start + 7].split()
+    values[2] = "abc"
+    lines[start + 7] = " ".join(values) + "\n"
+    bad = tmp / "nan.bvh"
+    bad.write_text("".join(lines))
+    return ["info", bad], f"{bad}:{start + 8}"
+
+
+def c_jmoc_cut_to_10_bytes(tmp, data, mp):
+    return ["decompress", _jmoc(tmp, data[:10]), tmp / "out.bvh"], tmp / "walk.jmoc"
+
+
+def c_jmoc_flipped_byte(tmp, data, mp):
+    flipped = bytearray(data)
+    flipped[len(flipped) // 2] ^= 0x40
+    jmoc = _jmoc(tmp, bytes(flipped))
+    return ["decompress", jmoc, tmp / "out.bvh"], f"{jmoc} at byte"
+
+
+def c_jmoc_empty(tmp, data, mp):
+    return ["info", _jmoc(tmp, b"")], tmp / "walk.jmoc"
+
+
+CASES = {name[2:].replace("_", "-"): case for name, case in dict(globals()).items() if name.startswith("c_")}
+
+
+def _tree(root: Path) -> dict:
+    """Every path under ``root`` with its bytes (or link target) and mode: what must not change."""
+    tree = {}
+    for folder, dirs, files in os.walk(root):
+        for name in dirs + files:
+            p = Path(folder) / name
+            st = os.lstat(p)
+            if p.is_symlink():
+                content = ("link", os.readlink(p))
+            elif p.is_dir():
+                content = "dir"
+            else:
+                content = p.read_bytes()
+            tree[str(p.relative_to(root))] = (content, st.st_mode)
+    return tree
+
+
+@pytest.mark.parametrize("case", CASES.values(), ids=CASES.keys())
+def test_error_is_one_line_and_nothing_is_written(case, tmp_path, jmoc_bytes, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    argv, named = case(tmp_path, jmoc_bytes, monkeypatch)
+    before = _tree(tmp_path)
+    code = jaxmoc.cli.main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    assert code == 2, (out, err)
+    assert err.endswith("\n") and err.count("\n") == 1, err
+    assert err.startswith("jaxmoc: error: "), err
+    for words in named if isinstance(named, tuple) else (named,):
+        assert str(words) in err, err
+    assert "Traceback" not in err and "skeleton=" not in err and "force=True" not in err, err
+    assert out == ""
+    after = _tree(tmp_path)
+    assert after == before, f"files changed: {sorted(set(after) ^ set(before)) or 'contents or modes'}"
+
+
+def test_a_real_terminal_sees_no_traceback(tmp_path):
+    walk = _walk(tmp_path)
+    (tmp_path / "d.jmoc").mkdir()
+    env = dict(os.environ, JAXMOC_CACHE=CACHE)
+    r = subprocess.run([sys.executable, "-m", "jaxmoc", "compress", str(walk), str(tmp_path / "d.jmoc"), "--force"],
+                       capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.count("\n") == 1 and r.stderr.startswith("jaxmoc: error: ") and "d.jmoc" in r.stderr, r.stderr
+    assert r.stdout == "" and sorted(p.name for p in tmp_path.iterdir()) == ["d.jmoc", "walk.bvh"]
+    assert walk.read_bytes() == WALK.read_bytes()
+
+
+@pytest.fixture
+def fake_encode(monkeypatch):
+    """``compress`` without the encode: the CLI's own path checks and the real atomic write."""
+    import types
+
+    def encode_motion(motion, *args, **kwargs):
+        return types.SimpleNamespace(data=b"jmoc bytes", settings=CodecSettings())
+
+    monkeypatch.setattr(jaxmoc.api, "encode_motion", encode_motion)
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077])
+def test_outputs_respect_the_umask(umask, fake_encode, tmp_path, capsys):
+    out = tmp_path / "out.jmoc"
+    old = os.umask(umask)
+    try:
+        assert jaxmoc.cli.main(["compress", str(_walk(tmp_path)), str(out)]) == 0
+    finally:
+        os.umask(old)
+    assert out.read_bytes() == b"jmoc bytes" and (out.stat().st_mode & 0o777) == 0o666 & ~umask
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.jmoc", "walk.bvh"]
+
+
+def test_force_keeps_the_mode_of_the_file_it_replaces(fake_encode, tmp_path, capsys):
+    out = tmp_path / "out.jmoc"
+    out.write_bytes(b"old")
+    out.chmod(0o640)
+    assert jaxmoc.cli.main(["compress", str(_walk(tmp_path)), str(out), "--force"]) == 0
+    assert out.read_bytes() == b"jmoc bytes" and (out.stat().st_mode & 0o777) == 0o640
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.jmoc", "walk.bvh"]

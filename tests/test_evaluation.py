@@ -1,0 +1,53 @@
+"""The measures of a round trip (``jaxmoc.evaluation``), on decodes whose answer is known exactly."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxmoc
+from jaxmoc.codec import CodecSettings, Decoded, encode
+from jaxmoc.evaluation import feet_points, measure
+from jaxmoc.ik import IKResult
+
+
+@pytest.fixture(scope="module")
+def walk():
+    motion = jaxmoc.load(jaxmoc.sample_path("walk")).slice(300, 600)
+    return motion, encode(motion, CodecSettings(geodesics=6, drop_levels=3))
+
+
+def as_decoded(motion, end_points, status=0):
+    t = motion.num_frames
+    ik = IKResult(jnp.zeros((t, 6)), jnp.asarray(motion.rotations), jnp.full((t,), status), jnp.zeros(t),
+                  jnp.full((t,), 5))
+    return Decoded(motion, ik, tuple(end_points), np.zeros((t, len(end_points), 3)), 0.0, {})
+
+
+def test_a_perfect_decode_measures_zero_error_and_the_file_ratio(walk):
+    motion, enc = walk
+    report = measure(motion, enc, as_decoded(motion, enc.end_points))
+    assert report["distortion"] == 0 and report["max_error_cm"] == 0 and report["jitter_cm"] == 0
+    assert report["foot_skate_cm_per_s"] == pytest.approx(0, abs=1e-9)
+    raw = 300 * motion.skeleton.num_channels * 4
+    assert report["raw_bytes"] == raw and report["compressed_bytes"] == len(enc.data)
+    assert report["ratio"] == pytest.approx(raw / len(enc.data))
+    assert report["bits_per_frame"] == pytest.approx(8 * len(enc.data) / 300)
+    assert report["ik_converged_fraction"] == 1.0 and report["ik_mean_steps"] == 5
+
+
+def test_a_rigid_shift_is_measured_as_that_shift_in_cm(walk):
+    motion, enc = walk
+    shift = 2.0 / motion.skeleton.cm_per_unit  # 2 cm up, in file units
+    moved = motion.replace(root_positions=motion.root_positions + np.array([0.0, shift, 0.0]))
+    report = measure(motion, enc, as_decoded(moved, enc.end_points, status=1))
+    assert report["mean_error_cm"] == pytest.approx(2.0, rel=1e-5)
+    assert report["max_error_cm"] == pytest.approx(2.0, rel=1e-5)
+    assert report["end_joint_max_error_cm"] == pytest.approx(2.0, rel=1e-5)
+    assert report["jitter_cm"] == pytest.approx(0.0, abs=1e-4)  # float32 FK; a constant shift has no second difference
+    assert report["ik_converged_fraction"] == 0.0
+
+
+def test_the_feet_are_the_two_lowest_end_points(walk):
+    motion, enc = walk
+    names = [motion.skeleton.point_names[p] for p in feet_points(motion, enc.end_points)]
+    assert len(names) == 2 and all("Foot" in n or "Toe" in n for n in names), names
