@@ -12,10 +12,11 @@ import time
 
 from .codec import CodecSettings, Encoded, decode, decompress, encode
 from .evaluation import measure
-from .rate import choose_settings
+from .errors import JaxmocError
+from .rate import choose_bound, choose_settings
 from .skeleton import Motion
 
-__all__ = ["compress", "decompress", "encode_motion", "evaluate", "settings_with"]
+__all__ = ["REPRESENTATIONS", "compress", "decompress", "encode_motion", "evaluate", "settings_with"]
 
 
 def settings_with(settings: CodecSettings | None, overrides: dict) -> CodecSettings:
@@ -24,51 +25,104 @@ def settings_with(settings: CodecSettings | None, overrides: dict) -> CodecSetti
     return dataclasses.replace(base, **overrides) if overrides else base
 
 
+REPRESENTATIONS = ("auto", "pga", "bounded")
+
+
 def encode_motion(motion: Motion, settings: CodecSettings | None = None, *, fixed=frozenset(),
-                  target_distortion: float | None = None, max_error_cm: float | None = None) -> Encoded:
-    """Encode ``motion``: rate control when a target is given (fields in ``fixed`` kept as in
-    ``settings``), else :func:`jaxmoc.codec.encode` with ``settings`` as they are."""
+                  target_distortion: float | None = None, max_error_cm: float | None = None,
+                  max_end_joint_error_cm: float | None = None, representation: str = "auto"):
+    """Encode ``motion``: the smallest file meeting the targets, or ``settings`` as they are.
+
+    Targets (each measured on the real decode): ``target_distortion`` (DESIGN.md §4),
+    ``max_error_cm`` (every joint and End Site, every frame) and ``max_end_joint_error_cm``.
+    With a target, each representation that can meet it is searched (``"pga"``: rate control over
+    PGA/IK settings, fields in ``fixed`` kept as in ``settings``; ``"bounded"``: error-bounded
+    coding) and the smaller file wins; ``representation`` restricts the choice. A PGA/IK file is
+    tried against a bound on every joint only when one probe at fine settings meets it (its worst
+    point is usually far off). Without a target, ``settings`` are encoded as PGA/IK.
+
+    Returns an :class:`~jaxmoc.codec.Encoded` or :class:`~jaxmoc.codec.BoundedEncoded` (both have
+    ``data``, ``representation`` and ``encode_s``).
+    """
+    if representation not in REPRESENTATIONS:
+        raise JaxmocError(f"representation must be one of {', '.join(REPRESENTATIONS)}, got {representation!r}")
     settings = settings or CodecSettings()
-    if target_distortion is None and max_error_cm is None:
+    targets = dict(target_distortion=target_distortion, max_error_cm=max_error_cm,
+                   max_end_joint_error_cm=max_end_joint_error_cm)
+    if all(v is None for v in targets.values()):
+        if representation == "bounded":
+            raise JaxmocError("an error-bounded file needs a bound: give max_error_cm (CLI: --max-error-cm)")
         return encode(motion, settings)
-    return choose_settings(motion, target_distortion, max_error_cm, settings, fixed=set(fixed)).encoded
+    candidates = []
+    if representation in ("auto", "bounded"):
+        candidates.append(choose_bound(motion, **targets).encoded)
+    if representation == "pga" or (representation == "auto" and _pga_can_meet(motion, settings, max_error_cm)):
+        try:
+            candidates.append(choose_settings(motion, target_distortion, max_end_joint_error_cm, settings,
+                                              fixed=set(fixed), max_error_cm=max_error_cm).encoded)
+        except JaxmocError:
+            if representation == "pga":
+                raise
+    return min(candidates, key=lambda e: len(e.data))
+
+
+def _pga_can_meet(motion: Motion, settings: CodecSettings, max_error_cm: float | None) -> bool:
+    """Whether one PGA/IK decode at fine settings keeps every point within ``max_error_cm``."""
+    if max_error_cm is None:
+        return True
+    from .kinematics import reference_positions
+    from .metrics import position_errors
+
+    probe = dataclasses.replace(settings, end_joints="dense", position_step_cm=0.2, root_step_cm=0.2,
+                                rotation_step_deg=0.2, drop_levels=0)
+    decoded = decode(encode(motion, probe).data).motion
+    error = position_errors(reference_positions(motion), reference_positions(decoded), motion.skeleton.cm_per_unit)
+    return error["max_cm"] <= max_error_cm
 
 
 def compress(motion: Motion, settings: CodecSettings | None = None, *, target_distortion: float | None = None,
-             max_error_cm: float | None = None, **overrides) -> bytes:
+             max_error_cm: float | None = None, max_end_joint_error_cm: float | None = None,
+             representation: str = "auto", **overrides) -> bytes:
     """Compress a motion to ``.jmoc`` bytes.
 
-    With ``target_distortion`` (and/or ``max_error_cm`` on end joints), rate control picks the
-    smallest file meeting it on this clip, measured on the actual decode (:mod:`jaxmoc.rate`);
-    explicit ``overrides`` (``CodecSettings`` fields) are kept fixed. Otherwise the settings (default
-    :class:`CodecSettings`, with ``overrides`` applied) are used as they are.
+    With a target (``target_distortion``; ``max_error_cm``, every joint and End Site in every
+    frame; ``max_end_joint_error_cm``), the smallest file meeting it on this clip, measured on the
+    actual decode (see :func:`encode_motion`); explicit ``overrides`` (``CodecSettings`` fields) are
+    kept fixed. Otherwise the settings (default :class:`CodecSettings`, with ``overrides``
+    applied) are used as they are.
     """
     return encode_motion(motion, settings_with(settings, overrides), fixed=set(overrides),
-                         target_distortion=target_distortion, max_error_cm=max_error_cm).data
+                         target_distortion=target_distortion, max_error_cm=max_error_cm,
+                         max_end_joint_error_cm=max_end_joint_error_cm, representation=representation).data
 
 
 def evaluate(motion: Motion, settings: CodecSettings | None = None, *, target_distortion: float | None = None,
-             max_error_cm: float | None = None, timing: bool = True, **overrides) -> dict:
+             max_error_cm: float | None = None, max_end_joint_error_cm: float | None = None,
+             representation: str = "auto", timing: bool = True, **overrides) -> dict:
     """Compress and decompress in memory; return all measures (DESIGN.md §4) and timings.
 
-    With a target, ``rate_control_s`` is the search's time and the chosen settings are encoded
-    once more so that ``encode_s`` is one encode's time. With ``timing``, the decode runs twice:
-    ``compile_s`` is the first decode's extra time (tracing and compiling the IK, or loading it from
-    the persistent cache) and ``decode_ms_per_frame`` the second's time per frame.
+    With a target, ``rate_control_s`` is the search's time; a chosen PGA/IK file is encoded once
+    more so that ``encode_s`` is one encode's time (an error-bounded file's ``encode_s`` is its
+    closed loop). With ``timing``, the decode runs twice: ``compile_s`` is the first decode's extra
+    time (tracing and compiling, or loading from the persistent cache) and ``decode_ms_per_frame``
+    the second's time per frame.
     """
     base = settings_with(settings, overrides)
     start = time.perf_counter()
     rate_s = 0.0
-    if target_distortion is not None or max_error_cm is not None:
-        chosen = encode_motion(motion, base, fixed=set(overrides), target_distortion=target_distortion,
-                               max_error_cm=max_error_cm)
+    targets = dict(target_distortion=target_distortion, max_error_cm=max_error_cm,
+                   max_end_joint_error_cm=max_end_joint_error_cm)
+    if any(v is not None for v in targets.values()):
+        encoded = encode_motion(motion, base, fixed=set(overrides), representation=representation, **targets)
         rate_s = time.perf_counter() - start
-        base = chosen.settings
-    encoded = encode(motion, base)
+        if encoded.representation == "pga":
+            encoded = encode(motion, encoded.settings)
+    else:
+        encoded = encode_motion(motion, base, representation=representation)
     t0 = time.perf_counter()
     decoded = decode(encoded.data)
     first = time.perf_counter() - t0
-    result = measure(motion, encoded, decoded)
+    result = measure(motion, encoded.data, decoded)
     result["encode_s"] = encoded.encode_s
     result["rate_control_s"] = rate_s
     if timing:

@@ -4,7 +4,7 @@ Layout (all integers little-endian)::
 
     offset  size  field
     0       4     magic b"JMOC"
-    4       2     format version (1)
+    4       2     format version (1: PGA/IK; 2: a ``representation`` in the header, see jaxmoc.codec)
     6       2     number of sections S
     8       ...   S sections, each: tag (4 ASCII bytes), method (1 byte), stored length (u32),
                   raw length (u32), then the stored bytes
@@ -29,10 +29,13 @@ import numpy as np
 
 from .errors import JmocFormatError
 
-__all__ = ["MAGIC", "VERSION", "pack", "unpack", "encode_varints", "decode_varints", "MAX_SECTION_BYTES"]
+__all__ = ["MAGIC", "VERSION", "VERSIONS", "pack", "unpack", "container_version", "encode_varints",
+           "decode_varints", "MAX_SECTION_BYTES"]
 
 MAGIC = b"JMOC"
-VERSION = 1
+#: The newest format version this module writes and reads; it reads every one of ``VERSIONS``.
+VERSION = 2
+VERSIONS = (1, 2)
 MAX_SECTION_BYTES = 1 << 28
 _LZMA_FILTERS = [{"id": lzma.FILTER_LZMA2, "preset": 9 | lzma.PRESET_EXTREME}]
 _SECTION_HEADER = struct.Struct("<4sBII")
@@ -47,9 +50,11 @@ def _compressors():
     }
 
 
-def pack(sections: list[tuple[bytes, bytes]]) -> bytes:
+def pack(sections: list[tuple[bytes, bytes]], version: int = 1) -> bytes:
     """Container bytes of ``[(tag, payload), ...]``; each payload stored in its smallest form."""
-    out = bytearray(MAGIC + struct.pack("<HH", VERSION, len(sections)))
+    if version not in VERSIONS:
+        raise ValueError(f"version must be one of {VERSIONS}")
+    out = bytearray(MAGIC + struct.pack("<HH", version, len(sections)))
     for tag, payload in sections:
         if len(tag) != 4:
             raise ValueError("section tags are 4 bytes")
@@ -87,7 +92,7 @@ def unpack(data: bytes, path=None) -> dict[bytes, tuple[bytes, int]]:
         raise JmocFormatError(path, n, f"truncated: the file ends at byte {n}, inside the "
                               f"{_FIXED_HEADER + _CRC_BYTES}-byte fixed header and checksum")
     version, count = struct.unpack_from("<HH", data, 4)
-    if version != VERSION:
+    if version not in VERSIONS:
         if version > VERSION:
             message = f"format version {version} is not supported (this jaxmoc reads {VERSION}); upgrade jaxmoc to read it"
         else:
@@ -133,6 +138,11 @@ def unpack(data: bytes, path=None) -> dict[bytes, tuple[bytes, int]]:
     if offset != end:
         raise JmocFormatError(path, offset, f"{end - offset} unexpected bytes after the last section")
     return sections
+
+
+def container_version(data: bytes) -> int:
+    """The format version of container bytes that :func:`unpack` accepted."""
+    return struct.unpack_from("<H", data, 4)[0]
 
 
 def _bounded_decompress(method: int, stored: bytes, raw_len: int) -> bytes | None:

@@ -123,7 +123,11 @@ def _add_codec_flags(p):
     p.add_argument("--skeleton", help="ASF skeleton for AMC input")
     p.add_argument("--target-distortion", type=float, metavar="D",
                    help="rate control: smallest file with distortion d <= D (DESIGN.md metric)")
-    p.add_argument("--max-error-cm", type=float, metavar="CM", help="rate control: end-joint max error <= CM")
+    p.add_argument("--max-error-cm", type=float, metavar="CM",
+                   help="every joint and End Site within CM in every frame (error-bounded coding, or PGA/IK where it meets it)")
+    p.add_argument("--max-end-joint-error-cm", type=float, metavar="CM", help="rate control: end-joint max error <= CM")
+    p.add_argument("--representation", choices=("auto", "pga", "bounded"), default="auto",
+                   help="with a target: search both and keep the smaller file (auto, default), or one")
     p.add_argument("--geodesics", "-k", type=int, metavar="K", help="principal geodesics of the pose model (default 12)")
     p.add_argument("--drop-levels", type=int, metavar="L", help="finest pyramid levels to drop (default 0)")
     p.add_argument("--levels", type=int, metavar="L", help="pyramid levels (default: all but the last two)")
@@ -138,10 +142,15 @@ def _compress_motion(motion, args):
     from .api import encode_motion
 
     settings, fixed = _settings(args)
-    if args.target_distortion is not None or args.max_error_cm is not None:
+    targets = _targets(args)
+    if any(v is not None for v in targets.values()):
         _progress("rate control: searching settings (each trial is a real decode)")
-    return encode_motion(motion, settings, fixed=fixed, target_distortion=args.target_distortion,
-                         max_error_cm=args.max_error_cm)
+    return encode_motion(motion, settings, fixed=fixed, representation=args.representation, **targets)
+
+
+def _targets(args) -> dict:
+    return dict(target_distortion=args.target_distortion, max_error_cm=args.max_error_cm,
+                max_end_joint_error_cm=args.max_end_joint_error_cm)
 
 
 def _compress(args) -> int:
@@ -157,34 +166,32 @@ def _compress(args) -> int:
     from .metrics import compression_ratio
 
     ratio = compression_ratio(motion.num_frames, motion.skeleton.num_channels, len(encoded.data))
-    print(f"{args.input} -> {out}: {len(encoded.data)} bytes, ratio {ratio:.1f}:1, k = {encoded.settings.geodesics}")
+    print(f"{args.input} -> {out}: {len(encoded.data)} bytes, ratio {ratio:.1f}:1, {encoded.summary()}")
     return 0
 
 
-def _require_asf(stored, path, out) -> None:
-    """An ``.amc`` output needs a motion on an ASF skeleton (checked from the header, before IK)."""
-    if out.suffix.lower() == ".amc" and stored.skeleton.asf is None:
+def _require_asf(meta, path, out) -> None:
+    """An ``.amc`` output needs a motion on an ASF skeleton (checked from the header, before decoding)."""
+    if out.suffix.lower() == ".amc" and meta["format"] != "asf":
         raise JaxmocError(f"{out}: {path} holds a BVH motion, which cannot be written as AMC; name the output OUT.bvh")
 
 
 def _decompress(args) -> int:
-    from .codec import read, reconstruct
+    from .codec import decode, read_sections
     from .io import save
 
     path = _input(args.input)
     out = _output(args.output, args.force, (path,), "decompress")
-    stored = read(path.read_bytes(), path)
-    _require_asf(stored, path, out)
-    _progress(f"decoding {path} (the first run compiles the IK solve)")
-    start = time.perf_counter()
-    motion, _ = reconstruct(stored)
-    decode_s = time.perf_counter() - start
-    written = save(motion, out, force=args.force, inputs=(path,))
-    print(f"{path} -> {', '.join(map(str, written))}: {motion.num_frames} frames in {decode_s:.2f} s")
+    data = path.read_bytes()
+    _require_asf(read_sections(data, path)[1], path, out)
+    _progress(f"decoding {path} (the first run compiles the decoder)")
+    decoded = decode(data, path)
+    written = save(decoded.motion, out, force=args.force, inputs=(path,))
+    print(f"{path} -> {', '.join(map(str, written))}: {decoded.motion.num_frames} frames in {decoded.decode_s:.2f} s")
     return 0
 
 
-_TABLE = [("file", "{}"), ("frames", "{}"), ("geodesics", "{}"), ("ratio", "{:.1f}"), ("compressed_bytes", "{}"),
+_TABLE = [("file", "{}"), ("frames", "{}"), ("representation", "{}"), ("geodesics", "{}"), ("ratio", "{:.1f}"), ("compressed_bytes", "{}"),
           ("distortion", "{:.2f}"), ("mean_error_cm", "{:.2f}"), ("max_error_cm", "{:.2f}"),
           ("end_joint_max_error_cm", "{:.2f}"), ("decode_ms_per_frame", "{:.3f}"), ("compile_s", "{:.1f}")]
 
@@ -211,8 +218,7 @@ def _eval(args) -> int:
         motion = _load(path, skeleton)
         overrides = {f: getattr(settings, f) for f in fixed}
         row = {"file": str(path)}
-        row.update(evaluate(motion, target_distortion=args.target_distortion, max_error_cm=args.max_error_cm,
-                            **overrides))
+        row.update(evaluate(motion, representation=args.representation, **_targets(args), **overrides))
         rows.append(row)
         if args.json:
             print(json.dumps(row), flush=True)
@@ -284,7 +290,7 @@ def _edit(args) -> int:
     source = _input(args.input)
     out = _output(args.output, args.force, (source,), "edit")
     stored = editing.load(source)
-    _require_asf(stored, source, out)
+    _require_asf(stored.meta, source, out)
     cm = stored.skeleton.cm_per_unit
     frames = tuple(args.frames) if args.frames else None
     for name, dx, dy, dz in args.move or []:

@@ -15,7 +15,7 @@ import numpy as np
 from . import quaternions as quat
 from .skeleton import Motion, Skeleton
 
-__all__ = ["Kinematics", "global_positions", "motion_global_positions"]
+__all__ = ["Kinematics", "global_positions", "motion_global_positions", "reference_positions"]
 
 
 class Kinematics(eqx.Module):
@@ -34,6 +34,9 @@ class Kinematics(eqx.Module):
 
     @classmethod
     def from_skeleton(cls, skeleton: Skeleton, dtype=jnp.float32) -> "Kinematics":
+        """The skeleton's FK structure; ``dtype=np.float64`` keeps NumPy arrays, so that FK runs in
+        NumPy at float64 (JAX computes in float32 unless x64 is enabled)."""
+        asarray = np.asarray if np.dtype(dtype) == np.float64 else jnp.asarray
         parents = skeleton.parents
         depth = np.zeros(len(parents), np.int64)
         for j in range(1, len(parents)):
@@ -47,8 +50,8 @@ class Kinematics(eqx.Module):
             level_joints.append(tuple(int(j) for j in joints))
             level_parents.append(tuple(int(position[parents[j]]) if d else -1 for j in joints))
         return cls(
-            offsets=jnp.asarray(skeleton.offsets, dtype),
-            end_sites=jnp.asarray(skeleton.end_sites, dtype),
+            offsets=asarray(skeleton.offsets, dtype),
+            end_sites=asarray(skeleton.end_sites, dtype),
             level_joints=tuple(level_joints),
             level_parents=tuple(level_parents),
             inverse_order=tuple(int(p) for p in position),
@@ -68,8 +71,9 @@ class Kinematics(eqx.Module):
             translations: optional ``(..., J, 3)`` local translations replacing the offsets
                 (files that animate positions of inner joints); the root's entry is ignored.
         """
+        xp = quat.array_namespace(root_position, rotations, self.offsets)
         local_t = self.offsets if translations is None else translations
-        local_t = jnp.broadcast_to(local_t, rotations.shape[:-1] + (3,))
+        local_t = xp.broadcast_to(local_t, rotations.shape[:-1] + (3,))
         g_levels = [rotations[..., self.level_joints[0], :]]
         p_levels = [root_position[..., None, :]]
         g_all, p_all = g_levels[0], p_levels[0]
@@ -78,8 +82,8 @@ class Kinematics(eqx.Module):
             p_parent = p_all[..., parents, :]
             g = quat.multiply(g_parent, rotations[..., joints, :])
             p = p_parent + quat.rotate(g_parent, local_t[..., joints, :])
-            g_all = jnp.concatenate([g_all, g], axis=-2)
-            p_all = jnp.concatenate([p_all, p], axis=-2)
+            g_all = xp.concatenate([g_all, g], axis=-2)
+            p_all = xp.concatenate([p_all, p], axis=-2)
         back = np.asarray(self.inverse_order)
         return g_all[..., back, :], p_all[..., back, :]
 
@@ -90,7 +94,7 @@ class Kinematics(eqx.Module):
             return p
         parents = np.asarray(self.end_site_parents)
         ends = p[..., parents, :] + quat.rotate(g[..., parents, :], self.end_sites)
-        return jnp.concatenate([p, ends], axis=-2)
+        return quat.array_namespace(p).concatenate([p, ends], axis=-2)
 
 
 @eqx.filter_jit
@@ -104,3 +108,11 @@ def motion_global_positions(motion: Motion, dtype=jnp.float32) -> jax.Array:
     kin = Kinematics.from_skeleton(motion.skeleton, dtype)
     tr = None if motion.joint_translations is None else jnp.asarray(motion.joint_translations, dtype)
     return global_positions(kin, jnp.asarray(motion.root_positions, dtype), jnp.asarray(motion.rotations, dtype), tr)
+
+
+def reference_positions(motion: Motion) -> np.ndarray:
+    """``(T, M, 3)`` float64 global positions of every joint and End Site, computed in NumPy: the
+    reference that error bounds are measured on."""
+    kin = Kinematics.from_skeleton(motion.skeleton, np.float64)
+    tr = None if motion.joint_translations is None else np.asarray(motion.joint_translations, np.float64)
+    return kin.positions(np.asarray(motion.root_positions, np.float64), np.asarray(motion.rotations, np.float64), tr)

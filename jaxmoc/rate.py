@@ -1,5 +1,11 @@
 """Rate control: the smallest file whose *decoded* motion meets a distortion (or error) target.
 
+Two searches, one per representation: :func:`choose_settings` for PGA/IK files (below) and
+:func:`choose_bound` for error-bounded files; :func:`jaxmoc.api.encode_motion` runs those that
+can meet the targets and keeps the smaller file.
+
+PGA/IK:
+
 Search, measured on real decodes (DESIGN.md §4 distortion, end-joint max error in cm):
 
 1. candidate ``k`` from the PGA projection alone (no IK): the smallest ``k`` whose projected poses
@@ -23,13 +29,13 @@ import math
 import numpy as np
 
 from . import metrics
-from .codec import CodecSettings, Encoded, decode, encode
+from .codec import BoundedEncoded, BoundedSettings, CodecSettings, Encoded, decode, encode, encode_bounded
 from .errors import JaxmocError
-from .kinematics import motion_global_positions
+from .kinematics import motion_global_positions, reference_positions
 from .pga import PoseModel
 from .skeleton import Motion
 
-__all__ = ["RateResult", "choose_settings"]
+__all__ = ["RateResult", "choose_settings", "BoundedResult", "choose_bound"]
 
 K_CANDIDATES = (4, 6, 8, 10, 12, 14, 16, 20, 24, 28, 32, 40, 48)
 DROP_CANDIDATES = (1, 3)
@@ -44,11 +50,16 @@ class RateResult:
     trials: list[dict]
 
 
-def choose_settings(motion: Motion, target_distortion: float | None, max_error_cm: float | None,
-                    base: CodecSettings = CodecSettings(), fixed: set[str] = frozenset(), bisection_steps: int = 4) -> RateResult:
-    """Search settings for the smallest file meeting the targets on this clip (see module doc)."""
-    if target_distortion is None and max_error_cm is None:
-        raise ValueError("give target_distortion and/or max_error_cm")
+def choose_settings(motion: Motion, target_distortion: float | None, max_end_joint_error_cm: float | None = None,
+                    base: CodecSettings = CodecSettings(), fixed: set[str] = frozenset(), bisection_steps: int = 4,
+                    *, max_error_cm: float | None = None) -> RateResult:
+    """Search PGA/IK settings for the smallest file meeting the targets on this clip (see module doc).
+
+    Targets: the distortion, the largest end-joint error, and the largest error over every joint
+    and End Site (``max_error_cm``), each measured on the real decode.
+    """
+    if target_distortion is None and max_end_joint_error_cm is None and max_error_cm is None:
+        raise ValueError("give target_distortion, max_end_joint_error_cm and/or max_error_cm")
     positions = np.asarray(motion_global_positions(motion), np.float64)
     trials: list[dict] = []
     fits: dict = {}
@@ -66,18 +77,21 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_error_c
         b = np.asarray(motion_global_positions(dec.motion))
         d = metrics.distortion(positions, b)
         end_max = metrics.position_errors(positions, b, cm, list(dec.end_points))["max_cm"]
-        ok = (target_distortion is None or d <= target_distortion) and (max_error_cm is None or end_max <= max_error_cm)
-        trials.append({"settings": settings, "bytes": len(enc.data), "distortion": d, "end_max_cm": end_max, "ok": ok})
+        all_max = metrics.position_errors(positions, b, cm)["max_cm"]
+        ok = meets(d, end_max, all_max)
+        trials.append({"settings": settings, "bytes": len(enc.data), "distortion": d, "end_max_cm": end_max,
+                       "max_cm": all_max, "ok": ok})
         nonlocal best
         if ok and (best is None or len(enc.data) < best[0]):
             best = (len(enc.data), enc, d, end_max)
-        return enc, d, end_max, ok
+        return enc, d, (end_max, all_max), ok
 
     best: tuple | None = None  # (bytes, encoded, distortion, end max cm) of the smallest file that met the targets
 
-    def meets(d, end_max, slack=1.0):
+    def meets(d, end_max, all_max, slack=1.0):
         return ((target_distortion is None or d <= slack * target_distortion)
-                and (max_error_cm is None or end_max <= slack * max_error_cm))
+                and (max_end_joint_error_cm is None or end_max <= slack * max_end_joint_error_cm)
+                and (max_error_cm is None or all_max <= slack * max_error_cm))
 
     skel = motion.skeleton
     n_leaves = len(skel.leaves())
@@ -95,8 +109,8 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_error_c
         for k in preset_ks:
             settings = dataclasses.replace(base, geodesics=k, end_joints=preset,
                                            **{f: v for f, v in FINE.items() if f not in fixed})
-            enc, d, end_max, ok = trial(settings)
-            if meets(d, end_max, 0.85) or (k == preset_ks[-1] and ok):
+            enc, d, (end_max, all_max), ok = trial(settings)
+            if meets(d, end_max, all_max, 0.85) or (k == preset_ks[-1] and ok):
                 feasible_k.append(k)
                 nxt = preset_ks.index(k) + 1
                 if nxt < len(preset_ks):
@@ -117,7 +131,8 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_error_c
                     low, high = (mid, high) if ok else (low, mid)
     if best is None:
         raise JaxmocError(
-            f"no settings tried reach distortion {target_distortion} / end-joint error {max_error_cm} cm on this clip "
+            f"no PGA/IK settings tried reach distortion {target_distortion} / end-joint error {max_end_joint_error_cm} cm"
+            f" / error {max_error_cm} cm on this clip "
             f"(best distortion seen {min(t['distortion'] for t in trials):.2f}); loosen the target or raise --geodesics")
     return RateResult(best[1], best[2], best[3], trials)
 
@@ -142,3 +157,48 @@ def _k_candidates(motion: Motion, positions: np.ndarray, n_dof: int, target: flo
         if d <= 1.3 * target:
             return ks[i:]
     return ks[-1:]
+
+
+@dataclasses.dataclass
+class BoundedResult:
+    """An error-bounded file meeting the targets, and the trials that found it."""
+
+    encoded: BoundedEncoded
+    distortion: float
+    trials: list[dict]
+
+
+def choose_bound(motion: Motion, target_distortion: float | None = None, max_error_cm: float | None = None,
+                 max_end_joint_error_cm: float | None = None, base: BoundedSettings | None = None,
+                 search_steps: int = 5) -> BoundedResult:
+    """The error-bounded file with the loosest bound ``E`` that meets the targets.
+
+    Every point within ``max_error_cm`` holds by construction; an end-joint bound is a bound on
+    some points, so the tighter of the two is used. A distortion target is met by lowering ``E``
+    (the distortion of these files grows about linearly with ``E``): from a first guess, each trial
+    rescales ``E`` by ``0.97 · target / d``, and the loosest passing trial wins.
+    """
+    if target_distortion is None and max_error_cm is None and max_end_joint_error_cm is None:
+        raise ValueError("give target_distortion, max_error_cm and/or max_end_joint_error_cm")
+    reference = reference_positions(motion)
+    bounds = [b for b in (max_error_cm, max_end_joint_error_cm) if b is not None]
+    base = base or BoundedSettings(min(bounds) if bounds else 1.0)
+    bound = min(bounds) if bounds else None
+    trials: list[dict] = []
+    best = None
+    e = bound if bound is not None else 2.0 * target_distortion  # cm: a guess that the loop corrects
+    for _ in range(search_steps if target_distortion is not None else 1):
+        if bound is not None:
+            e = min(e, bound)
+        enc = encode_bounded(motion, dataclasses.replace(base, max_error_cm=e), reference=reference)
+        d = metrics.distortion(reference, reference_positions(decode(enc.data).motion))
+        ok = target_distortion is None or d <= target_distortion
+        trials.append({"max_error_cm": e, "bytes": len(enc.data), "distortion": d, "ok": ok})
+        if ok and (best is None or len(enc.data) < len(best[0].data)):
+            best = (enc, d)
+        if target_distortion is None or (ok and bound is not None and e >= bound):
+            break
+        e *= 0.97 * target_distortion / max(d, 1e-12)
+    if best is None:
+        raise JaxmocError(f"no error bound tried reaches distortion {target_distortion} on this clip")
+    return BoundedResult(best[0], best[1], trials)

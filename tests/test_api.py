@@ -10,6 +10,7 @@ from jaxmoc.api import encode_motion, settings_with
 from jaxmoc.bitstream import unpack
 from jaxmoc.codec import CodecSettings, encode
 from jaxmoc.ik import IKOptions
+from jaxmoc.kinematics import reference_positions
 from jaxmoc.metrics import distortion
 
 # the same solve as test_codec, test_rate and test_evaluation (one worker runs them all)
@@ -52,7 +53,7 @@ def test_evaluate_reports_the_round_trip(walk):
     assert report["raw_bytes"] == 256 * walk.skeleton.num_channels * 4
     assert report["ratio"] == pytest.approx(report["raw_bytes"] / len(data))
     decoded = jaxmoc.decompress(data)
-    expected = distortion(jaxmoc.global_positions(walk), jaxmoc.global_positions(decoded))
-    assert report["distortion"] == pytest.approx(expected, rel=1e-6)
+    expected = distortion(reference_positions(walk), reference_positions(decoded))
+    assert report["distortion"] == pytest.approx(expected, rel=1e-9)
     assert report["compile_s"] is None and report["decode_ms_per_frame"] > 0
     assert np.isfinite(report["foot_skate_cm_per_s"]) and 0 <= report["ik_converged_fraction"] <= 1

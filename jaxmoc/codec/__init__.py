@@ -6,6 +6,9 @@
 * :mod:`~jaxmoc.codec.model`: the pose model as integers;
 * :mod:`~jaxmoc.codec.header`: the ``META`` JSON and the ``SKEL`` text;
 * :mod:`~jaxmoc.codec.encoder`: split -> model -> tracks -> entropy (DESIGN.md §1);
+* :mod:`~jaxmoc.codec.bounded`: the error-bounded representation (every joint's rotation, a step
+  per joint from an error budget, closed loop), and :mod:`~jaxmoc.codec.tracks`, its pure-JAX
+  track synthesis;
 * :mod:`~jaxmoc.codec.decoder`: codes -> pyramids -> tracks (:func:`read`) -> IK in PGA
   coordinates (:mod:`jaxmoc.ik`) -> Motion (:func:`reconstruct`).
 
@@ -14,9 +17,11 @@ and the top-level :func:`jaxmoc.compress` live above this package (:mod:`jaxmoc.
 :mod:`jaxmoc.api`).
 """
 
-from .decoder import Decoded, Stored, decode, decompress, describe, describe_file, geodesic_bucket, read, reconstruct
+from .bounded import BoundedEncoded, BoundedSettings, decode_bounded, encode_bounded
+from .decoder import (Decoded, Stored, decode, decompress, describe, describe_file, geodesic_bucket, read,
+                      read_sections, reconstruct)
 from .encoder import Encoded, encode
 from .settings import CodecSettings, settings_of
 
-__all__ = ["CodecSettings", "Encoded", "Decoded", "Stored", "encode", "decode", "decompress", "read", "reconstruct",
+__all__ = ["BoundedEncoded", "BoundedSettings", "decode_bounded", "encode_bounded", "read_sections", "CodecSettings", "Encoded", "Decoded", "Stored", "encode", "decode", "decompress", "read", "reconstruct",
            "describe", "describe_file", "geodesic_bucket", "settings_of"]

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import quaternions as quat
-from ..bitstream import decode_varints, unpack
+from ..bitstream import container_version, decode_varints, unpack
 from ..errors import JmocFormatError
 from ..ik import IKOptions, IKResult, solve_ik
 from ..io.asfamc import project_to_dofs
@@ -68,17 +68,25 @@ class Decoded:
     """A decoded file: the motion, and how the decode went."""
 
     motion: Motion
-    ik: IKResult
+    ik: IKResult | None  # None for an error-bounded file (no IK)
     end_points: tuple[int, ...]
-    targets: np.ndarray  # (T, E, 3) decoded end-joint trajectories
+    targets: np.ndarray | None  # (T, E, 3) decoded end-joint trajectories (None: error-bounded file)
     decode_s: float
     meta: dict
 
 
-def read(data: bytes, path=None) -> Stored:
-    """Parse and validate ``.jmoc`` bytes and rebuild every stored trajectory (no IK yet)."""
+def read_sections(data: bytes, path=None) -> tuple[dict, dict]:
+    """``(sections, meta)`` of validated ``.jmoc`` bytes of any version (``meta["representation"]`` set)."""
     sections = unpack(data, path)
-    meta = read_meta(sections, path)
+    return sections, read_meta(sections, path, container_version(data))
+
+
+def read(data: bytes, path=None) -> Stored:
+    """Parse and validate PGA/IK ``.jmoc`` bytes and rebuild every stored trajectory (no IK yet)."""
+    sections, meta = read_sections(data, path)
+    if meta["representation"] != "pga":
+        raise JmocFormatError(path, sections[b"META"][1], "this file is error-bounded: it stores every joint's "
+                              "rotation, not end-joint trajectories to edit or solve; decode it with decompress")
     meta_offset = sections[b"META"][1]
     skel_raw, skel_offset = sections[b"SKEL"]
     try:
@@ -165,8 +173,15 @@ def reconstruct(stored: Stored, ik_options: IKOptions | None = None, t0=None) ->
 
 
 def decode(data: bytes, path=None, ik_options: IKOptions | None = None) -> Decoded:
-    """Decode ``.jmoc`` bytes to a :class:`Decoded` (motion, IK status, decoded trajectories)."""
+    """Decode ``.jmoc`` bytes to a :class:`Decoded` (motion, IK status, decoded trajectories;
+    for an error-bounded file, the motion alone: ``ik`` and ``targets`` are None)."""
     start = time.perf_counter()
+    sections, meta = read_sections(data, path)
+    if meta["representation"] == "bounded":
+        from .bounded import motion_of, read_bounded
+
+        motion = motion_of(read_bounded(sections, meta, path))
+        return Decoded(motion, None, (), None, time.perf_counter() - start, meta)
     stored = read(data, path)
     motion, result = reconstruct(stored, ik_options)
     return Decoded(motion, result, stored.end_points, stored.targets, time.perf_counter() - start, stored.meta)
@@ -179,18 +194,30 @@ def decompress(data: bytes, path=None) -> Motion:
 
 def describe(data: bytes, path=None) -> str:
     """A summary of a ``.jmoc`` file from its header (no decode)."""
-    sections = unpack(data, path)
-    meta = read_meta(sections, path)
-    mm, tr = meta["model"], meta["tracks"]
-    lines = [
-        f"{path or '<bytes>'}: jaxmoc file, format version 1, {len(data)} bytes",
-        f"  frames      {meta['frames']} at {1 / meta['frame_time']:.3f} fps",
-        f"  skeleton    {meta['format']}, {len(mm['joints']) + len(tr['chain'])} joints, unit {meta['cm_per_unit']:.4g} cm",
-        f"  pose model  k = {mm['k']} ({mm['form']} form), {len(mm['active'])} of {len(mm['joints'])} joints move",
-        f"  tracks      {len(tr['end_points'])} end joints, root chain of {len(tr['chain'])}, "
-        f"{tr['levels']} pyramid levels, {tr['drop']} dropped",
-        "  sections    " + ", ".join(f"{t.decode()} {len(p)} B raw" for t, (p, _) in sections.items()),
-    ]
+    sections, meta = read_sections(data, path)
+    version = container_version(data)
+    lines = [f"{path or '<bytes>'}: jaxmoc file, format version {version}, {len(data)} bytes",
+             f"  frames      {meta['frames']} at {1 / meta['frame_time']:.3f} fps"]
+    tr = meta["tracks"]
+    if meta["representation"] == "bounded":
+        lines += [
+            f"  coding      error-bounded: every joint and End Site within {meta['bound_cm']:.4g} cm "
+            f"(measured at encoding: {meta['encoder_max_error_cm']:.4g} cm)",
+            f"  skeleton    {meta['format']}, {len(tr['steps']['rotations'])} joints, unit {meta['cm_per_unit']:.4g} cm",
+            f"  tracks      every joint's rotation, the root position"
+            + (f", {len(tr['animated'])} animated translations" if tr["animated"] else "")
+            + f"; {tr['levels']} pyramid levels",
+        ]
+    else:
+        mm = meta["model"]
+        lines += [
+            "  coding      PGA pose model and end-joint trajectories, decoded by IK",
+            f"  skeleton    {meta['format']}, {len(mm['joints']) + len(tr['chain'])} joints, unit {meta['cm_per_unit']:.4g} cm",
+            f"  pose model  k = {mm['k']} ({mm['form']} form), {len(mm['active'])} of {len(mm['joints'])} joints move",
+            f"  tracks      {len(tr['end_points'])} end joints, root chain of {len(tr['chain'])}, "
+            f"{tr['levels']} pyramid levels, {tr['drop']} dropped",
+        ]
+    lines.append("  sections    " + ", ".join(f"{t.decode()} {len(p)} B raw" for t, (p, _) in sections.items()))
     return "\n".join(lines)
 
 

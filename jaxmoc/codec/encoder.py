@@ -45,6 +45,16 @@ class Encoded:
     encode_s: float
     section_bytes: dict
 
+    @property
+    def representation(self) -> str:
+        return "pga"
+
+    def summary(self) -> str:
+        """One line: what the encoder chose."""
+        s = self.settings
+        return (f"PGA/IK, k = {s.geodesics}, {s.end_joints} end joints, {s.drop_levels} dropped levels, steps "
+                f"{s.position_step_cm:.2f} cm / {s.rotation_step_deg:.2f} deg")
+
 
 def encode(motion: Motion, settings: CodecSettings = CodecSettings(), *, positions=None, full_model=None) -> Encoded:
     """Compress a motion with explicit settings (see :func:`jaxmoc.compress` for the usual entry point).

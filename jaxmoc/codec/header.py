@@ -11,12 +11,14 @@ from ..io.bvh import format_hierarchy, parse_hierarchy
 from ..pyramid import max_levels
 from ..skeleton import Skeleton
 
-__all__ = ["LIMITS", "SECTIONS", "require", "read_meta", "skeleton_text", "parse_skeleton_text"]
+__all__ = ["LIMITS", "SECTIONS", "REPRESENTATIONS", "require", "read_meta", "skeleton_text", "parse_skeleton_text"]
 
 #: Caps a reader checks before allocating anything.
 LIMITS = {"frames": 10_000_000, "joints": 2_000, "end_points": 500, "geodesics": 6_000, "levels": 30}
-#: The sections of a version-1 file.
+#: The sections of every file.
 SECTIONS = (b"META", b"SKEL", b"CODE")
+#: What a version-2 header may name as its representation.
+REPRESENTATIONS = ("pga", "bounded")
 
 
 def require(condition, path, offset, message):
@@ -25,8 +27,12 @@ def require(condition, path, offset, message):
         raise JmocFormatError(path, offset, message)
 
 
-def read_meta(sections: dict, path) -> dict:
-    """The validated ``META`` JSON of unpacked sections (see :func:`jaxmoc.bitstream.unpack`)."""
+def read_meta(sections: dict, path, version: int = 1) -> dict:
+    """The validated ``META`` JSON of unpacked sections (see :func:`jaxmoc.bitstream.unpack`).
+
+    Version 1 files are PGA/IK files; a version-2 header names its ``representation``
+    (``"pga"`` or ``"bounded"``, see :mod:`jaxmoc.codec.bounded`), which the returned dict always holds.
+    """
     import json
 
     for tag in SECTIONS:
@@ -37,21 +43,35 @@ def read_meta(sections: dict, path) -> dict:
         frames = int(meta["frames"])
         ft = float(meta["frame_time"])
         cm = float(meta["cm_per_unit"])
+        representation = meta.setdefault("representation", "pga") if version >= 2 else "pga"
+    except (ValueError, KeyError, TypeError, UnicodeDecodeError, AttributeError) as e:
+        raise JmocFormatError(path, offset, f"header is malformed ({e.__class__.__name__}: {e})") from None
+    if version < 2 and "representation" in meta:
+        raise JmocFormatError(path, offset, "a version-1 header names a representation")
+    meta["representation"] = representation
+    require(representation in REPRESENTATIONS, path, offset, f"unknown representation {representation!r}")
+    require(1 <= frames <= LIMITS["frames"], path, offset, f"absurd frame count {frames}")
+    require(math.isfinite(ft) and ft > 0 and math.isfinite(cm) and cm > 0, path, offset, "bad frame time or unit")
+    require(meta.get("format") in ("bvh", "asf"), path, offset, "unknown skeleton format")
+    if representation == "pga":
+        _check_pga_meta(meta, path, offset)
+    return meta
+
+
+def _check_pga_meta(meta: dict, path, offset: int) -> None:
+    try:
         model = meta["model"]
         tracks = meta["tracks"]
         k = int(model["k"])
         levels, drop = int(tracks["levels"]), int(tracks["drop"])
-    except (ValueError, KeyError, TypeError, UnicodeDecodeError) as e:
+        frames = int(meta["frames"])
+    except (ValueError, KeyError, TypeError) as e:
         raise JmocFormatError(path, offset, f"header is malformed ({e.__class__.__name__}: {e})") from None
-    require(1 <= frames <= LIMITS["frames"], path, offset, f"absurd frame count {frames}")
-    require(math.isfinite(ft) and ft > 0 and math.isfinite(cm) and cm > 0, path, offset, "bad frame time or unit")
     require(1 <= k <= LIMITS["geodesics"], path, offset, f"absurd geodesic count {k}")
     require(0 <= drop <= levels <= min(LIMITS["levels"], max_levels(frames)), path, offset, "bad pyramid levels")
     require(len(tracks["end_points"]) <= LIMITS["end_points"], path, offset, "too many end points")
-    require(meta.get("format") in ("bvh", "asf"), path, offset, "unknown skeleton format")
     require(model.get("form") in ("sum", "product"), path, offset, "unknown pose-model form")
     require(len(model["variances"]) == k, path, offset, "variance count does not match k")
-    return meta
 
 
 def skeleton_text(skeleton: Skeleton) -> str:

@@ -65,9 +65,11 @@ class TrackGroup:
 
     Attributes:
         name: ``"root"`` (root position), ``"chain"`` (root-chain rotations), ``"translations"``
-            (animated inner translations) or ``"ends"`` (end-point global positions).
+            (animated inner translations), ``"ends"`` (end-point global positions) or
+            ``"rotations"`` (every joint's rotation, error-bounded files).
         space: ``"euclidean"`` (samples in R^3) or ``"quaternion"`` (coded as rotation vectors).
-        step: the key of its quantization step in the header's ``steps``.
+        step: the key of its quantization step in the header's ``steps`` (one number for the
+            group, or a list with one per track).
         count: tracks in the group.
     """
 
@@ -106,6 +108,15 @@ class Layout:
             groups.append(TrackGroup("translations", "euclidean", "root", animated))
         groups.append(TrackGroup("ends", "euclidean", "position", end_points))
         return cls(frames, levels, drop, model_joints, geodesics, active, tuple(groups))
+
+    @classmethod
+    def bounded(cls, frames: int, levels: int, joints: int, animated: int) -> "Layout":
+        """The layout of an error-bounded file (no pose model): the root position, every joint's
+        rotation, animated translations; no level dropped."""
+        groups = [TrackGroup("root", "euclidean", "root", 1), TrackGroup("rotations", "quaternion", "rotations", joints)]
+        if animated:
+            groups.append(TrackGroup("translations", "euclidean", "root", animated))
+        return cls(frames, levels, 0, 0, 0, 0, tuple(groups))
 
     @property
     def num_tracks(self) -> int:

@@ -1,0 +1,362 @@
+"""Error-bounded coding (DESIGN.md §3): every point within ``E`` cm in every frame.
+
+Every joint's local rotation track goes through the quaternion pyramid, the root position and any
+animated translations through the R^3 pyramid, each quantized closed-loop with a step of its own:
+
+* **budget**: a share of ``E`` (``position_share``) for the position tracks, the rest for rotations;
+* **steps**: a rotation error ``θ_j`` at joint ``j`` moves a point ``p`` below it by at most
+  ``θ_j · path(j, p)`` (a chord is shorter than its arc, and ``path`` — the bone lengths from ``j``
+  down to ``p`` — is never shorter than their distance in any pose), and these add up along the
+  chain. Giving each joint on the worst chain below it an equal share, ``θ_j = E_rot / (n_j L_j)``
+  with ``L_j`` the longest path below ``j`` and ``n_j`` the most rotating joints above any point
+  below it, bounds every point: the *analytic* steps. A quantized rotation-vector component is off
+  by at most half a step, so a step ``s`` bounds the angle by ``√3 s / 2`` (the exponential map
+  never lengthens a tangent error);
+* **closed loop**: the analytic bound adds worst cases that do not happen together, so the encoder
+  scales all steps up by the largest factor whose *decoded* motion still keeps every point and
+  frame within ``E`` (a bisection on real decodes, float64 FK against the source), and checks the
+  file it writes with the decoder itself.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+
+import jax.numpy as jnp
+import numpy as np
+
+from .. import quaternions as quat
+from ..bitstream import decode_varints, encode_varints, pack
+from ..errors import InvalidMotionError, JmocFormatError
+from ..kinematics import reference_positions
+from ..pyramid import analyze, max_levels, synthesize
+from ..skeleton import Motion, Skeleton
+from .header import LIMITS, parse_skeleton_text, require, skeleton_text
+from .layout import Layout, default_levels, split_motion
+from .tracks import synthesize_groups
+
+__all__ = ["BoundedSettings", "BoundedEncoded", "lever_arms", "analytic_steps", "encode_bounded", "read_bounded",
+           "decode_bounded", "max_error_cm", "REPRESENTATION"]
+
+#: The header's ``representation`` of these files (format version 2).
+REPRESENTATION = "bounded"
+
+
+@dataclasses.dataclass(frozen=True)
+class BoundedSettings:
+    """What the error-bounded encoder chooses.
+
+    Attributes:
+        max_error_cm: ``E``, the bound on every joint and End Site in every frame.
+        position_share: the part of ``E`` spent on the root position and animated translations.
+        levels: pyramid levels (default: as many as leave at least 4 coarsest samples).
+        search_steps: bisection steps on the scale of all steps above the analytic ones.
+        max_scale: the largest scale tried (the analytic bound sums worst cases).
+    """
+
+    max_error_cm: float
+    position_share: float = 0.1
+    levels: int | None = None
+    search_steps: int = 7
+    max_scale: float = 32.0
+
+    def __post_init__(self):
+        if not (math.isfinite(self.max_error_cm) and self.max_error_cm > 0):
+            raise InvalidMotionError(f"the error bound must be a positive number of cm, got {self.max_error_cm}")
+        if not 0 < self.position_share < 1:
+            raise InvalidMotionError(f"position_share must be in (0, 1), got {self.position_share}")
+
+
+def lever_arms(skeleton: Skeleton, translations: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(L, n)``, each ``(J,)``: per joint, the longest bone path from it to a point below it
+    (file units), and the most rotating joints above any point below it (0 where nothing is below).
+
+    With ``translations`` ``(T, J, 3)`` (files animating inner offsets), a bone is as long as its
+    longest frame.
+    """
+    parents = np.asarray(skeleton.point_parents)
+    bones = np.linalg.norm(np.asarray(skeleton.point_offsets, np.float64), axis=-1)
+    if translations is not None:
+        bones[: skeleton.num_joints] = np.linalg.norm(translations, axis=-1).max(axis=0)
+    bones[0] = 0.0
+    m, j = len(parents), skeleton.num_joints
+    depth = np.zeros(m, np.int64)  # joints above the point: all of them rotate it
+    order = _top_down(parents)
+    for p in order[1:]:
+        depth[p] = depth[parents[p]] + 1
+    longest = np.zeros(m)  # longest path from the point down to a point below it
+    most = np.zeros(m, np.int64)  # the largest depth of a point below it
+    for p in order[::-1]:
+        a = parents[p]
+        if a >= 0:
+            longest[a] = max(longest[a], bones[p] + longest[p])
+            most[a] = max(most[a], depth[p], most[p])
+    return longest[:j], most[:j]
+
+
+def _top_down(parents: np.ndarray) -> np.ndarray:
+    """Point indices, every parent before its children (breadth first from the root)."""
+    children = [[] for _ in parents]
+    for p, a in enumerate(parents):
+        if a >= 0:
+            children[a].append(p)
+    order, frontier = [], [int(np.flatnonzero(parents < 0)[0])]
+    while frontier:
+        order += frontier
+        frontier = [c for p in frontier for c in children[p]]
+    return np.asarray(order)
+
+
+def analytic_steps(skeleton: Skeleton, max_error_units: float, position_share: float, animated: tuple[int, ...],
+                   translations: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+    """``(position step, rotation steps (J,))`` that bound every point by ``max_error_units`` (see the
+    module doc): file units and radians of a rotation-vector component."""
+    arms, counts = lever_arms(skeleton, translations)
+    # position tracks: the root, and any animated translations above a point, share their part
+    chains = 1 + _most_animated_above(skeleton, animated)
+    position_error = position_share * max_error_units / chains
+    rotation_error = (1.0 - position_share) * max_error_units
+    moved = arms > 0
+    theta = np.where(moved, rotation_error / np.maximum(counts * arms, 1e-300), 0.0)
+    # a rotation that moves nothing (a leaf joint without End Site) keeps the precision of a short bone
+    theta[~moved] = rotation_error / (0.05 * skeleton.height() * max(int(counts.max()), 1))
+    return 2.0 * position_error / math.sqrt(3.0), 2.0 * theta / math.sqrt(3.0)
+
+
+def _most_animated_above(skeleton: Skeleton, animated: tuple[int, ...]) -> int:
+    if not animated:
+        return 0
+    parents = np.asarray(skeleton.point_parents)
+    flag = np.zeros(len(parents), bool)
+    flag[list(animated)] = True
+    count = np.zeros(len(parents), np.int64)
+    for p in _top_down(parents):
+        count[p] = flag[p] + (count[parents[p]] if parents[p] >= 0 else 0)
+    return int(count.max())
+
+
+def _code_tracks(motion: Motion, animated: tuple[int, ...], levels: int, position_step: float,
+                 rotation_steps: np.ndarray):
+    """Closed-loop pyramid codes of every track, and the reconstruction a decoder will make
+    (float64): ``(codes, root (T, 3), rotations (T, J, 4), translations (T, A, 3) or None)``."""
+    codes, out = [], []
+    tracks = [(motion.root_positions, "euclidean", position_step)]
+    tracks += [(motion.rotations[:, j], "quaternion", float(s)) for j, s in enumerate(rotation_steps)]
+    tracks += [(motion.joint_translations[:, j], "euclidean", position_step) for j in animated]
+    for samples, space, step in tracks:
+        pyramid, code = analyze(np.asarray(samples, np.float64), levels, space, coarse_step=step, detail_step=step)
+        codes.append(code)
+        out.append(np.asarray(synthesize(pyramid)))
+    j = motion.skeleton.num_joints
+    root, rotations = out[0], np.stack(out[1 : 1 + j], axis=1)
+    translations = np.stack(out[1 + j :], axis=1) if animated else None
+    return codes, root, rotations, translations
+
+
+def _decoded_motion(skeleton: Skeleton, frame_time: float, has_translations: bool, animated, root, rotations,
+                    translations) -> Motion:
+    """A Motion from decoded tracks, reduced to the channels (or dofs) the source format holds."""
+    from ..io.asfamc import project_to_dofs
+    from ..io.bvh import project_to_channels
+
+    full = None
+    if has_translations:
+        full = np.broadcast_to(skeleton.offsets, (len(root), skeleton.num_joints, 3)).copy()
+        if animated:
+            full[:, list(animated)] = translations
+    decoded = Motion(skeleton, frame_time, root, quat.make_continuous(quat.normalize(rotations), axis=0), full)
+    return project_to_dofs(decoded) if skeleton.source_format == "asf" else project_to_channels(decoded)
+
+
+def max_error_cm(reference: np.ndarray, motion: Motion) -> float:
+    """The largest distance, cm, between ``reference`` ``(T, M, 3)`` float64 positions and the
+    motion's (float64 FK), over every point and frame."""
+    positions = reference_positions(motion)
+    return float(np.sqrt(np.max(np.sum((positions - reference) ** 2, axis=-1)))) * motion.skeleton.cm_per_unit
+
+
+@dataclasses.dataclass
+class BoundedEncoded:
+    """The result of :func:`encode_bounded`: the bytes and what the closed loop measured.
+
+    Attributes:
+        data: the ``.jmoc`` bytes (format version 2, representation ``"bounded"``).
+        settings: the settings used.
+        measured_max_error_cm: the decoder's largest error over every point and frame (float64 FK).
+        scale: the factor the closed loop put on the analytic steps.
+        trials: ``(scale, max error cm, code bytes)`` of every closed-loop trial.
+        encode_s: seconds.
+    """
+
+    data: bytes
+    settings: BoundedSettings
+    measured_max_error_cm: float
+    scale: float
+    trials: list
+    encode_s: float
+
+    @property
+    def representation(self) -> str:
+        return REPRESENTATION
+
+    def summary(self) -> str:
+        """One line: what the encoder chose."""
+        return (f"error-bounded, every point within {self.settings.max_error_cm:.4g} cm "
+                f"(measured {self.measured_max_error_cm:.4g} cm)")
+
+
+def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None) -> BoundedEncoded:
+    """Compress ``motion`` so that its decode keeps every joint and End Site within
+    ``settings.max_error_cm`` in every frame (measured, not estimated: see the module doc).
+
+    ``reference`` (``(T, M, 3)`` float64 global positions of ``motion``) may be passed to save
+    recomputing it.
+    """
+    start = time.perf_counter()
+    s = motion.skeleton
+    split = split_motion(motion)
+    skeleton = split.skeleton
+    frames = motion.num_frames
+    levels = min(default_levels(frames) if settings.levels is None else settings.levels, max_levels(frames))
+    reference = reference_positions(motion) if reference is None else np.asarray(reference, np.float64)
+    bound = settings.max_error_cm
+    translations = motion.joint_translations
+    position_step, rotation_steps = analytic_steps(skeleton, bound / s.cm_per_unit, settings.position_share,
+                                                   split.animated, translations)
+    trials = []
+
+    def trial(scale):
+        codes, root, rot, tr = _code_tracks(motion, split.animated, levels, position_step * scale,
+                                            rotation_steps * scale)
+        decoded = _decoded_motion(skeleton, motion.frame_time, translations is not None, split.animated, root, rot, tr)
+        error = max_error_cm(reference, decoded)
+        trials.append((scale, error))
+        return codes, error
+
+    best_scale, (best_codes, best_error) = 1.0, trial(1.0)
+    while best_error > bound:  # float error past the analytic bound: tighten until it holds
+        best_scale *= 0.5 * bound / best_error
+        best_codes, best_error = trial(best_scale)
+    low, high = math.log(best_scale), math.log(best_scale * settings.max_scale)
+    for _ in range(settings.search_steps):
+        mid = 0.5 * (low + high)
+        codes, error = trial(math.exp(mid))
+        if error <= bound:
+            low, best_scale, best_codes, best_error = mid, math.exp(mid), codes, error
+        else:
+            high = mid
+    while True:
+        data = _pack(motion, skeleton, split.animated, levels, position_step * best_scale,
+                     rotation_steps * best_scale, best_codes, bound, best_error)
+        decoded = decode_bounded(data)  # the decoder itself, float32: the promise is on its output
+        measured = max_error_cm(reference, decoded)
+        if measured <= bound:
+            break
+        best_scale *= 0.97
+        best_codes, best_error = trial(best_scale)
+    return BoundedEncoded(data, settings, measured, best_scale, trials, time.perf_counter() - start)
+
+
+def _pack(motion: Motion, skeleton: Skeleton, animated, levels: int, position_step: float, rotation_steps,
+          codes, bound_cm: float, measured_cm: float) -> bytes:
+    layout = Layout.bounded(motion.num_frames, levels, skeleton.num_joints, len(animated))
+    flat = layout.flatten(np.zeros(0, np.int64), np.zeros(0, np.int64), codes)
+    meta = {
+        "representation": REPRESENTATION,
+        "frames": motion.num_frames,
+        "frame_time": motion.frame_time,
+        "cm_per_unit": skeleton.cm_per_unit,
+        "format": skeleton.source_format,
+        "bound_cm": bound_cm,
+        "encoder_max_error_cm": measured_cm,
+        "tracks": {"levels": levels, "steps": {"root": float(position_step),
+                                               "rotations": [float(x) for x in rotation_steps]},
+                   "animated": list(animated), "translations": motion.joint_translations is not None},
+    }
+    sections = [(b"META", json.dumps(meta, separators=(",", ":")).encode()),
+                (b"SKEL", skeleton_text(skeleton).encode()), (b"CODE", encode_varints(flat))]
+    return pack(sections, version=2)
+
+
+@dataclasses.dataclass
+class BoundedStored:
+    """What an error-bounded file stores, as dequantized pyramid coefficients per track group.
+
+    Attributes:
+        skeleton: the skeleton; frame_time: seconds; meta: the header.
+        layout: the file's :class:`~jaxmoc.codec.layout.Layout`.
+        coarse, details: per group, ``(B, n_L, 3)`` float32 and per level ``(B, n_odd, 3)`` float32.
+    """
+
+    skeleton: Skeleton
+    frame_time: float
+    meta: dict
+    layout: Layout
+    coarse: tuple
+    details: tuple
+
+
+def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
+    """Validate an error-bounded file's header and dequantize its codes (no synthesis yet)."""
+    meta_offset = sections[b"META"][1]
+    try:
+        frames, tracks = int(meta["frames"]), meta["tracks"]
+        levels, animated = int(tracks["levels"]), tuple(int(a) for a in tracks["animated"])
+        root_step, rotation_steps = float(tracks["steps"]["root"]), np.asarray(tracks["steps"]["rotations"], np.float64)
+        with_translations = bool(tracks["translations"])
+    except (ValueError, KeyError, TypeError) as e:
+        raise JmocFormatError(path, meta_offset, f"header is malformed ({e.__class__.__name__}: {e})") from None
+    require(1 <= frames <= LIMITS["frames"], path, meta_offset, f"absurd frame count {frames}")
+    require(0 <= levels <= min(LIMITS["levels"], max_levels(frames)), path, meta_offset, "bad pyramid levels")
+    skel_raw, skel_offset = sections[b"SKEL"]
+    try:
+        text = skel_raw.decode()
+    except UnicodeDecodeError:
+        raise JmocFormatError(path, skel_offset, "skeleton section is not text") from None
+    skeleton = parse_skeleton_text(text, meta["format"], meta["cm_per_unit"], path, skel_offset)
+    j = skeleton.num_joints
+    require(j <= LIMITS["joints"], path, skel_offset, "absurd joint count")
+    require(rotation_steps.shape == (j,) and np.all(np.isfinite(rotation_steps)) and np.all(rotation_steps > 0)
+            and math.isfinite(root_step) and root_step > 0, path, meta_offset, "bad quantization steps")
+    require(all(0 < a < j for a in animated) and (with_translations or not animated), path, meta_offset,
+            "animated joint out of range")
+    layout = Layout.bounded(frames, levels, j, len(animated))
+    code_raw, code_offset = sections[b"CODE"]
+    expected = layout.count()
+    require(expected <= len(code_raw), path, code_offset,
+            f"code section holds fewer than the {expected} integers the header implies")
+    _, _, track_codes = layout.unflatten(decode_varints(code_raw, expected, path, code_offset))
+    steps = {"root": [root_step], "rotations": rotation_steps, "translations": [root_step] * len(animated)}
+    coarse, details, start = [], [], 0
+    for group in layout.groups:
+        group_codes = track_codes[start : start + group.count]
+        start += group.count
+        step = np.asarray(steps[group.name], np.float64)[:, None, None]
+        coarse.append(jnp.asarray(np.stack([c for c, _ in group_codes]) * step, jnp.float32))
+        details.append(tuple(jnp.asarray(np.stack([d[level] for _, d in group_codes]) * step, jnp.float32)
+                             for level in range(levels)))
+    return BoundedStored(skeleton, float(meta["frame_time"]), meta, layout, tuple(coarse), tuple(details))
+
+
+def decode_bounded(data: bytes, path=None) -> Motion:
+    """Error-bounded ``.jmoc`` bytes to a :class:`Motion` (pure-JAX synthesis, no IK)."""
+    from .decoder import read_sections
+
+    sections, meta = read_sections(data, path)
+    return motion_of(read_bounded(sections, meta, path))
+
+
+def motion_of(stored: BoundedStored) -> Motion:
+    """Synthesize the tracks and assemble the motion in the source's channel layout."""
+    layout = stored.layout
+    groups = synthesize_groups(stored.coarse, stored.details, layout.frames, tuple(g.space for g in layout.groups))
+    decoded = {g.name: np.asarray(x, np.float64) for g, x in zip(layout.groups, groups)}
+    animated = tuple(stored.meta["tracks"]["animated"])
+    root = decoded["root"][0]
+    rotations = np.swapaxes(decoded["rotations"], 0, 1)
+    translations = np.swapaxes(decoded["translations"], 0, 1) if animated else None
+    return _decoded_motion(stored.skeleton, stored.frame_time, bool(stored.meta["tracks"]["translations"]), animated,
+                           root, rotations, translations)

@@ -1,0 +1,222 @@
+"""Error-bounded coding: every joint and End Site within E cm in every frame, asserted exactly."""
+
+import json
+import struct
+import zlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxmoc
+from jaxmoc.bitstream import container_version, pack, unpack
+from jaxmoc.codec import BoundedSettings, decode, decode_bounded, encode_bounded, read_sections
+from jaxmoc.codec.bounded import analytic_steps, lever_arms, motion_of, read_bounded
+from jaxmoc.codec.tracks import synthesize_group
+from jaxmoc.errors import InvalidMotionError, JmocFormatError
+from jaxmoc.kinematics import reference_positions
+from jaxmoc.skeleton import Motion
+
+from helpers import ROOT
+
+# (name, file, skeleton, frames): the bundled sample (31-joint CMU BVH), a 43-joint BVH, ASF/AMC
+# (the bundled run), and a BVH from another studio (a placeholder root above an animated Hips)
+FAMILIES = [
+    ("walk", None, None, None),
+    ("bvh/14_19_daz.bvh", "bvh/14_19_daz.bvh", None, 900),
+    ("run", None, None, None),
+    ("noncmu/bandai_dataset-2_walk_elderly_004.bvh", "noncmu/bandai_dataset-2_walk_elderly_004.bvh", None, None),
+]
+BOUNDS = [0.1, 1.0, 5.0]
+
+
+def clip(name, relative, skeleton, frames, load_data):
+    if name == "walk":
+        return jaxmoc.load(jaxmoc.sample_path("walk"))
+    if name == "run":
+        return jaxmoc.load(*jaxmoc.io.SAMPLES["run"])
+    m = load_data(relative, skeleton)
+    return m if frames is None else m.slice(0, frames)
+
+
+def worst_error_cm(a, b, cm, axis=None):
+    return np.sqrt(np.max(np.sum((a - b) ** 2, axis=-1), axis=axis)) * cm
+
+
+@pytest.fixture(scope="module")
+def encoded(load_data):
+    """Every family at every bound, encoded once: ``{(name, E): (motion, reference, BoundedEncoded)}``."""
+    out = {}
+    for name, relative, skeleton, frames in FAMILIES:
+        m = clip(name, relative, skeleton, frames, load_data)
+        ref = reference_positions(m)
+        for bound in BOUNDS:
+            out[name, bound] = (m, ref, encode_bounded(m, BoundedSettings(bound), reference=ref))
+    return out
+
+
+@pytest.mark.parametrize("bound", BOUNDS)
+@pytest.mark.parametrize("name", [f[0] for f in FAMILIES])
+def test_every_point_of_every_frame_is_within_the_bound(encoded, name, bound):
+    m, ref, enc = encoded[name, bound]
+    decoded = jaxmoc.decompress(enc.data)  # the public decoder, as a user reads the file
+    assert decoded.skeleton.same_hierarchy(m.skeleton) and decoded.num_frames == m.num_frames
+    errors = worst_error_cm(ref, reference_positions(decoded), m.skeleton.cm_per_unit, axis=1)  # per frame
+    assert errors.max() <= bound, (name, bound, errors.max())
+    assert errors[0] <= bound  # the T-pose first frame of the cgspeed files too
+    assert errors.max() == pytest.approx(enc.measured_max_error_cm, rel=1e-9)
+    # a bound is not a loose promise: the encoder spends it
+    assert errors.max() > 0.5 * bound
+
+
+def test_bigger_bounds_make_smaller_files(encoded):
+    for name, *_ in FAMILIES:
+        sizes = [len(encoded[name, b][2].data) for b in BOUNDS]
+        assert sizes[0] > sizes[1] > sizes[2], (name, sizes)
+
+
+def test_a_cut_between_two_clips_stays_within_the_bound():
+    """A discontinuity (the walk's frame 600 followed by frame 100) is coded like any frame."""
+    walk = jaxmoc.load(jaxmoc.sample_path("walk"))
+    a, b = walk.slice(300, 600), walk.slice(100, 400)
+    joined = Motion(walk.skeleton, walk.frame_time, np.concatenate([a.root_positions, b.root_positions]),
+                    np.concatenate([a.rotations, b.rotations]))
+    ref = reference_positions(joined)
+    enc = encode_bounded(joined, BoundedSettings(1.0), reference=ref)
+    errors = worst_error_cm(ref, reference_positions(decode_bounded(enc.data)), walk.skeleton.cm_per_unit, axis=1)
+    assert errors.max() <= 1.0 and errors[298:302].max() <= 1.0
+
+
+def test_lever_arms_on_a_chain_with_known_lengths():
+    # root -> A (offset 0) -> B (offset 2) -> End Site (offset 3): a straight chain
+    text = """HIERARCHY
+ROOT A
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation
+  JOINT B
+  {
+    OFFSET 0 2 0
+    CHANNELS 3 Zrotation Yrotation Xrotation
+    End Site
+    {
+      OFFSET 0 3 0
+    }
+  }
+}
+MOTION
+Frames: 1
+Frame Time: 0.01
+0 0 0 0 0 0 0 0 0
+"""
+    skel = jaxmoc.io.bvh.parse_bvh(text).skeleton
+    arms, counts = lever_arms(skel)
+    np.testing.assert_allclose(arms, [5.0, 3.0])  # A moves the End Site 2 + 3 away, B moves it 3 away
+    np.testing.assert_array_equal(counts, [2, 2])  # the End Site has two rotating joints above it
+    position_step, steps = analytic_steps(skel, 1.0, 0.1, ())
+    # equal shares: theta_j = 0.9 / (2 L_j), step = 2 theta / sqrt(3)
+    np.testing.assert_allclose(steps, 2 * 0.9 / (2 * np.array([5.0, 3.0])) / np.sqrt(3))
+    assert position_step == pytest.approx(2 * 0.1 / np.sqrt(3))
+
+
+def test_float32_decode_agrees_with_the_encoders_float64_reconstruction(encoded):
+    m, ref, enc = encoded["walk", 0.1]
+    stored = read_bounded(*read_sections(enc.data))
+    group = stored.layout.groups[1]  # the rotations
+    coarse = np.asarray(stored.coarse[1], np.float64)
+    details = tuple(np.asarray(d, np.float64) for d in stored.details[1])
+    float64 = np.stack([np.asarray(x) for x in _synthesize_numpy(coarse, details, m.num_frames)])
+    float32 = np.asarray(synthesize_group(stored.coarse[1], stored.details[1], m.num_frames, group.space))
+    # the same rotations to 1e-5 rad (1e-3 cm on a 1 m lever): the bound survives another machine
+    from jaxmoc import quaternions as quat
+
+    as64 = quat.normalize(float32.astype(np.float64))
+    assert np.max(quat.geodesic_distance(float64, as64)) < 1e-5
+
+
+def _synthesize_numpy(coarse, details, length):
+    from jaxmoc import quaternions as quat
+    from jaxmoc.pyramid import Pyramid, synthesize
+
+    for i in range(coarse.shape[0]):
+        yield synthesize(Pyramid(quat.exp(coarse[i]), tuple(d[i] for d in details), length, "quaternion"))
+
+
+def test_the_decoder_vmaps_over_clips_and_differentiates_in_the_coefficients(encoded):
+    _, _, enc = encoded["walk", 1.0]
+    stored = read_bounded(*read_sections(enc.data))
+    coarse, details = stored.coarse[1], stored.details[1]
+    length = stored.layout.frames
+    one = synthesize_group(coarse, details, length, "quaternion")
+    two = jax.vmap(lambda c, d: synthesize_group(c, d, length, "quaternion"))(
+        jnp.stack([coarse, coarse]), tuple(jnp.stack([d, d]) for d in details))
+    np.testing.assert_allclose(np.asarray(two[1]), np.asarray(one), atol=1e-6)  # float32: another fusion order
+    grad = jax.grad(lambda c: jnp.sum(synthesize_group(c, details, length, "quaternion")[:, :, 1]))(coarse)
+    assert np.all(np.isfinite(np.asarray(grad))) and np.any(np.asarray(grad) != 0)
+
+
+def test_the_file_is_version_2_and_says_what_it_is(encoded):
+    _, _, enc = encoded["walk", 1.0]
+    assert container_version(enc.data) == 2
+    meta = json.loads(unpack(enc.data)[b"META"][0])
+    assert meta["representation"] == "bounded" and meta["bound_cm"] == 1.0
+    assert "error-bounded" in jaxmoc.codec.describe(enc.data)
+    with pytest.raises(JmocFormatError, match="error-bounded"):
+        jaxmoc.codec.read(enc.data)  # no trajectories to edit or solve
+
+
+def test_the_version_1_fixture_decodes_as_before():
+    """A PGA/IK file written by the version-1 codec (tests/data), and its decode at that time."""
+    data = (ROOT / "tests" / "data" / "v1_walk_256.jmoc").read_bytes()
+    expected = np.load(ROOT / "tests" / "data" / "v1_walk_256_decoded.npz")["positions"]
+    assert container_version(data) == 1
+    decoded = decode(data)
+    assert decoded.meta["representation"] == "pga"
+    np.testing.assert_allclose(np.asarray(jaxmoc.global_positions(decoded.motion)), expected, atol=1e-4)
+
+
+def corrupt_cases(data):
+    sections = unpack(data)
+    meta = json.loads(sections[b"META"][0])
+
+    def forged(change):
+        m = json.loads(json.dumps(meta))
+        change(m)
+        return pack([(b"META", json.dumps(m).encode()), (b"SKEL", sections[b"SKEL"][0]), (b"CODE", sections[b"CODE"][0])],
+                    version=2)
+
+    flipped = bytearray(data)
+    flipped[len(data) // 2] ^= 0x10
+    return {
+        "truncated": (data[: len(data) // 2], "checksum|truncated"),
+        "bit flip": (bytes(flipped), "checksum"),
+        "more frames than codes": (forged(lambda m: m.update(frames=m["frames"] * 4)), "fewer than"),
+        "unknown representation": (forged(lambda m: m.update(representation="wavelet")), "unknown representation"),
+        "a step missing": (forged(lambda m: m["tracks"]["steps"]["rotations"].pop()), "steps"),
+        "a zero step": (forged(lambda m: m["tracks"]["steps"].update(root=0.0)), "steps"),
+        "no steps": (forged(lambda m: m["tracks"].pop("steps")), "malformed"),
+        "animated joint out of range": (forged(lambda m: m["tracks"].update(animated=[10**6], translations=True)),
+                                        "animated"),
+        "v1 header naming a representation": (pack([(b"META", json.dumps(meta).encode()), (b"SKEL", sections[b"SKEL"][0]),
+                                                     (b"CODE", sections[b"CODE"][0])], version=1), "version-1"),
+    }
+
+
+CORRUPT = ["truncated", "bit flip", "more frames than codes", "unknown representation", "a step missing", "a zero step",
+           "no steps", "animated joint out of range", "v1 header naming a representation"]
+
+
+@pytest.mark.parametrize("case", CORRUPT)
+def test_corrupt_version_2_files_are_refused_in_one_line(encoded, case):
+    _, _, enc = encoded["walk", 5.0]
+    data, message = corrupt_cases(enc.data)[case]
+    with pytest.raises(JmocFormatError, match=message) as info:
+        decode(data)
+    assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("bound", [0.0, -1.0, float("nan"), float("inf")])
+def test_a_bound_that_is_not_a_positive_number_is_refused(bound):
+    with pytest.raises(InvalidMotionError, match="positive"):
+        BoundedSettings(bound)
