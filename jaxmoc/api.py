@@ -51,7 +51,8 @@ def encode_motion(motion: Motion, settings: CodecSettings | None = None, *, fixe
                    max_end_joint_error_cm=max_end_joint_error_cm)
     if all(v is None for v in targets.values()):
         if representation == "bounded":
-            raise JaxmocError("an error-bounded file needs a bound: give max_error_cm (CLI: --max-error-cm)")
+            raise JaxmocError("an error-bounded file needs a bound: give max_error_cm",
+                              cli="an error-bounded file needs a bound: give --max-error-cm CM")
         return encode(motion, settings)
     candidates = []
     if representation in ("auto", "bounded"):

@@ -26,7 +26,7 @@ _WRITES = {
     "compress": (".jmoc",),
     "decompress": (".bvh", ".amc"),
     "edit": (".jmoc", ".bvh", ".amc"),
-    "eval --plot": (".png",),
+    "eval --plot": (".png", ".svg", ".pdf"),
 }
 
 
@@ -39,7 +39,8 @@ def _input(path) -> Path:
 
 
 def _exists_error(path) -> JaxmocError:
-    return JaxmocError(f"{path}: file exists; pass --force to overwrite it")
+    return JaxmocError(f"{path}: file exists; pass force=True to overwrite it",
+                       cli=f"{path}: file exists; pass --force to overwrite it")
 
 
 def _output(path, force: bool, inputs=(), verb: str | None = None) -> Path:
@@ -71,18 +72,8 @@ def _load(path, skeleton):
     return load(path, skeleton)
 
 
-_API_WORDS = [
-    (re.compile(r"pass force=True \(CLI: --force\)"), "pass --force"),
-    (re.compile(r"force=True"), "--force"),
-    (re.compile(r"\bskeleton=(?:'([^']*)'|\"([^\"]*)\")"), lambda m: f"--skeleton {m.group(1) or m.group(2)}"),
-]
-
-
-def _cli_wording(message: str) -> str:
-    """A library message in the words of the command line (``--skeleton S.asf``, ``--force``)."""
-    for pattern, words in _API_WORDS:
-        message = pattern.sub(words, message)
-    return re.sub(r"\s*[\r\n]+\s*", " ", message).strip()  # one line
+def _one_line(message: str) -> str:
+    return re.sub(r"\s*[\r\n]+\s*", " ", message).strip()
 
 
 def _os_error(e: OSError) -> str:
@@ -396,10 +387,10 @@ def main(argv: list[str] | None = None) -> int:
             enable_compilation_cache()
         return args.run(args)
     except JaxmocError as e:
-        print(f"jaxmoc: error: {_cli_wording(str(e))}", file=sys.stderr)
+        print(f"jaxmoc: error: {_one_line(e.for_cli())}", file=sys.stderr)
         return 2
     except OSError as e:  # disk full, permission, a file gone: still one line naming the path
-        print(f"jaxmoc: error: {_cli_wording(_os_error(e))}", file=sys.stderr)
+        print(f"jaxmoc: error: {_one_line(_os_error(e))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("jaxmoc: interrupted", file=sys.stderr)

@@ -4,11 +4,22 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["JaxmocError", "MotionFormatError", "JmocFormatError", "InvalidMotionError"]
+__all__ = ["JaxmocError", "MotionFormatError", "JmocFormatError", "InvalidMotionError", "InvalidSettingsError"]
 
 
 class JaxmocError(Exception):
-    """Base class of every error jaxmoc raises on purpose (the CLI prints these without a traceback)."""
+    """Base class of every error jaxmoc raises on purpose (the CLI prints these without a traceback).
+
+    ``cli``, when given, is the same message in the command line's words (``--force`` rather than
+    ``force=True``); :meth:`for_cli` returns it, or the message.
+    """
+
+    def __init__(self, message: str = "", *, cli: str | None = None):
+        super().__init__(message)
+        self.cli_message = cli
+
+    def for_cli(self) -> str:
+        return self.cli_message or str(self)
 
 
 class _FileError(JaxmocError, ValueError):
@@ -16,21 +27,21 @@ class _FileError(JaxmocError, ValueError):
 
     unnamed = "<input>"
 
-    def __init__(self, path: str | os.PathLike | None, where: int | None, message: str):
+    def __init__(self, path: str | os.PathLike | None, where: int | None, message: str, *, cli: str | None = None):
         self.path = None if path is None else os.fspath(path)
         self.reason = message
         place = self.path or self.unnamed
         if where is not None:
             place += self.place(where)
-        super().__init__(f"{place}: {message}")
+        super().__init__(f"{place}: {message}", cli=None if cli is None else f"{place}: {cli}")
 
 
 class MotionFormatError(_FileError):
     """A BVH, ASF or AMC file that cannot be read. ``line`` is 1-based."""
 
-    def __init__(self, path, line: int | None, message: str):
+    def __init__(self, path, line: int | None, message: str, *, cli: str | None = None):
         self.line = line
-        super().__init__(path, line, message)
+        super().__init__(path, line, message, cli=cli)
 
     @staticmethod
     def place(line: int) -> str:
@@ -53,3 +64,7 @@ class JmocFormatError(_FileError):
 
 class InvalidMotionError(JaxmocError, ValueError):
     """Arrays that do not make a usable motion (NaNs, zero frames, mismatched shapes)."""
+
+
+class InvalidSettingsError(JaxmocError, ValueError):
+    """Codec settings that cannot make a file (a step that is not positive, a negative level count)."""

@@ -32,6 +32,7 @@ import numpy as np
 
 from . import quaternions as quat
 from .errors import InvalidMotionError
+from .errors import InvalidMotionError
 
 __all__ = ["Pyramid", "analyze", "synthesize", "max_levels", "level_sizes", "drop_finest", "from_codes", "Space"]
 
@@ -107,9 +108,16 @@ def _interleave(coarse: jax.Array, odd: jax.Array, length: int) -> jax.Array:
     return xp.concatenate([pairs, coarse[k:]], axis=0)[:length]
 
 
+#: Largest magnitude of a quantized value: more means an absurd value or step.
+MAX_CODE = 2**40
+
+
 def _quantize(x, step):
     xp = quat.array_namespace(x)
     codes = xp.round(x / step)
+    if xp is np and codes.size and not (np.all(np.isfinite(codes)) and np.abs(codes).max() <= MAX_CODE):
+        raise InvalidMotionError(f"a value does not quantize at step {step:.3g} (it is not finite, or more than "
+                                 f"{MAX_CODE:.0e} steps): check the motion's values and the steps")
     # NumPy codes (the encoder's) are int64 so no absurd value wraps; jax.numpy keeps its int32
     return codes.astype(np.int64 if xp is np else xp.int32), codes * step
 

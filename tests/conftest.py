@@ -6,13 +6,13 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import jax
 import pytest
 
 from helpers import ROOT, load_clip
 
-jax.config.update("jax_compilation_cache_dir", str(Path(os.environ.get("JAXMOC_CACHE", ROOT / ".jax_cache"))))
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+from jaxmoc.cache import enable_compilation_cache
+
+enable_compilation_cache(Path(os.environ.get("JAXMOC_CACHE", ROOT / ".jax_cache")))
 
 
 @pytest.fixture(scope="session")

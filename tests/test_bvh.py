@@ -73,7 +73,7 @@ def reference_format_hierarchy(skel):
     ends = {i: [] for i in range(skel.num_joints)}
     for s, p in enumerate(skel.end_site_parents):
         ends[int(p)].append(s)
-    fmt = bvh._fmt
+    fmt = bvh.format_number
 
     def write_joint(j, depth):
         pad = "\t" * depth

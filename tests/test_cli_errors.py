@@ -176,7 +176,7 @@ def c_edit_suffix(tmp, data, mp):
 
 
 def c_plot_suffix(tmp, data, mp):
-    return ["eval", _walk(tmp), "--plot", tmp / "rd.pdf"], (tmp / "rd.pdf", ".png")
+    return ["eval", _walk(tmp), "--plot", tmp / "rd.txt"], (tmp / "rd.txt", ".png, .svg or .pdf")
 
 
 def c_decompress_input_missing(tmp, data, mp):
@@ -304,7 +304,7 @@ def c_write_oserror(tmp, data, mp):
     out = tmp / "out.jmoc"
 
     def encode_motion(motion, *args, **kwargs):
-        return types.SimpleNamespace(data=b"x" * 100, settings=CodecSettings())
+        return types.SimpleNamespace(data=b"x" * 100, settings=CodecSettings(), summary=lambda: "fake")
 
     def atomic_write(path, *args, **kwargs):  # the temporary file beside the output fills the disk
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(Path(path).parent / f".{Path(path).name}.k2j4.part"))
@@ -344,6 +344,106 @@ def c_jmoc_flipped_byte(tmp, data, mp):
 
 def c_jmoc_empty(tmp, data, mp):
     return ["info", _jmoc(tmp, b"")], tmp / "walk.jmoc"
+
+
+# Hostile inputs of the readers (their parser-level cases are in test_bvh and test_asfamc), here
+# through the CLI: the one line names the file and the line, ``info`` reads only, and ``compress``
+# refuses before any work.
+
+def _line_of(text, exact, nth=1):
+    """1-based number of the ``nth`` line of ``text`` that is ``exact`` once stripped."""
+    return [i for i, l in enumerate(text.splitlines(), start=1) if l.strip() == exact][nth - 1]
+
+
+def _with_line(text, number, new):
+    """``text`` with its line ``number`` (1-based) replaced by ``new`` (which may hold several lines)."""
+    lines = text.splitlines()
+    lines[number - 1] = new
+    return "\n".join(lines) + "\n"
+
+
+def _bvh_frames_99999999999(tmp):
+    lines, start = _motion_lines(WALK)
+    assert lines[start - 2].startswith("Frames:")
+    lines[start - 2] = "Frames: 99999999999\n"
+    bad = tmp / "frames.bvh"
+    bad.write_text("".join(lines[: start + 2]))  # two frame lines
+    return bad, (f"{bad}:{start + 2}: ", "declared 99999999999 frames but the file has 2 frame lines")
+
+
+def _bvh_frame_1e308(tmp):
+    lines, start = _motion_lines(WALK)
+    values = lines[start + 4].split()
+    values[3] = "1e308"  # frame 4, Hips Zrotation
+    lines[start + 4] = " ".join(values) + "\n"
+    bad = tmp / "frame1e308.bvh"
+    bad.write_text("".join(lines))
+    return bad, (f"{bad}:{start + 5}: ", "frame 4 holds 1e+308, out of range", "(Hips Zrotation)")
+
+
+def c_bvh_frames_99999999999(tmp, data, mp):
+    bad, named = _bvh_frames_99999999999(tmp)
+    return ["info", bad], named
+
+
+def c_bvh_frames_99999999999_compress(tmp, data, mp):
+    bad, named = _bvh_frames_99999999999(tmp)
+    return ["compress", bad, tmp / "out.jmoc"], named
+
+
+def c_bvh_frame_1e308(tmp, data, mp):
+    bad, named = _bvh_frame_1e308(tmp)
+    return ["info", bad], named
+
+
+def c_bvh_frame_1e308_compress(tmp, data, mp):
+    bad, named = _bvh_frame_1e308(tmp)
+    return ["compress", bad, tmp / "out.jmoc"], named
+
+
+def c_bvh_offset_1e308(tmp, data, mp):
+    text = WALK.read_text()
+    line = _line_of(text, "OFFSET 1.24777 -1.64261 0.71711")  # LeftHip's
+    bad = tmp / "offset1e308.bvh"
+    bad.write_text(_with_line(text, line, "\t\t\tOFFSET 1.24777 1e308 0.71711"))
+    return ["info", bad], (f"{bad}:{line}: ", "OFFSET: 1e+308 is out of range")
+
+
+def c_bvh_duplicate_joint_name(tmp, data, mp):
+    text = WALK.read_text()
+    first, second = _line_of(text, "JOINT LHipJoint"), _line_of(text, "JOINT LeftHip")
+    bad = tmp / "dup.bvh"
+    bad.write_text(_with_line(text, second, "\t\tJOINT LHipJoint"))
+    return ["info", bad], (f"{bad}:{second}: ", f"duplicate joint name 'LHipJoint' (first at line {first})")
+
+
+def c_asf_hierarchy_cycle(tmp, data, mp):
+    text = RUN_ASF.read_text().replace("root lhipjoint rhipjoint lowerback", "root rhipjoint lowerback")
+    end = [i for i, l in enumerate(text.splitlines(), start=1) if l.strip() == "end"][-1]  # the :hierarchy's
+    asf, amc = tmp / "09.asf", tmp / "09_06_run.amc"
+    asf.write_text(_with_line(text, end, "    ltoes lhipjoint\n  end"))
+    shutil.copyfile(RUN_AMC, amc)
+    return ["info", amc, "--skeleton", asf], (f"{asf}:{end}: ", "cycle: lhipjoint -> lfemur -> ltibia -> lfoot -> ltoes -> lhipjoint")
+
+
+def _run_amc_with(tmp, edit):
+    asf, amc = tmp / "09.asf", tmp / "09_06_run.amc"
+    shutil.copyfile(RUN_ASF, asf)
+    amc.write_text(edit(RUN_AMC.read_text()))
+    return amc, asf
+
+
+def c_amc_bone_twice_in_a_frame(tmp, data, mp):
+    rtibia = [i for i, l in enumerate(RUN_AMC.read_text().splitlines(), start=1) if l.startswith("rtibia ")][0]
+    amc, asf = _run_amc_with(tmp, lambda t: _with_line(t, rtibia, t.splitlines()[rtibia - 1] + "\n" + t.splitlines()[rtibia - 1]))
+    return (["info", amc, "--skeleton", asf],
+            (f"{amc}:{rtibia + 1}: ", f"bone 'rtibia' is listed twice in frame 1 (first at line {rtibia})"))
+
+
+def c_amc_frame_numbers_skip(tmp, data, mp):
+    third = _line_of(RUN_AMC.read_text(), "3")
+    amc, asf = _run_amc_with(tmp, lambda t: _with_line(t, third, "4"))  # frames 1, 2, 4
+    return ["info", amc, "--skeleton", asf], (f"{amc}:{third}: ", "frame number 4 after frame 2 skips")
 
 
 CASES = {name[2:].replace("_", "-"): case for name, case in dict(globals()).items() if name.startswith("c_")}
@@ -402,7 +502,7 @@ def fake_encode(monkeypatch):
     import types
 
     def encode_motion(motion, *args, **kwargs):
-        return types.SimpleNamespace(data=b"jmoc bytes", settings=CodecSettings())
+        return types.SimpleNamespace(data=b"jmoc bytes", settings=CodecSettings(), summary=lambda: "fake")
 
     monkeypatch.setattr(jaxmoc.api, "encode_motion", encode_motion)
 
@@ -426,3 +526,12 @@ def test_force_keeps_the_mode_of_the_file_it_replaces(fake_encode, tmp_path, cap
     assert jaxmoc.cli.main(["compress", str(_walk(tmp_path)), str(out), "--force"]) == 0
     assert out.read_bytes() == b"jmoc bytes" and (out.stat().st_mode & 0o777) == 0o640
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.jmoc", "walk.bvh"]
+
+
+def test_info_reads_a_bvh_with_a_utf8_bom(tmp_path, capsys):
+    bom = tmp_path / "bom.bvh"
+    bom.write_bytes(b"\xef\xbb\xbf" + WALK.read_bytes())
+    assert jaxmoc.cli.main(["info", str(bom)]) == 0
+    out, err = capsys.readouterr()
+    assert err == ""
+    assert out.startswith(f"{bom}\n") and "  frames      1247 at 120.000 fps" in out, out

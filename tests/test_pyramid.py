@@ -4,6 +4,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import jaxmoc
 from jaxmoc import quaternions as quat
@@ -145,3 +147,72 @@ def test_real_end_joint_tracks_error_grows_with_dropped_levels(load_data):
     assert errors[0] < 1e-3
     assert all(b >= a for a, b in zip(errors, errors[1:])), errors
     assert errors[2] < 1.0 < errors[5]  # 120 fps: two levels cost under a centimetre, five do not
+
+
+# ---------------------------------------------------------------- every length, any level count (hypothesis)
+
+
+@st.composite
+def length_and_levels(draw):
+    n = draw(st.integers(1, 300))
+    return n, draw(st.integers(0, max_levels(n)))
+
+
+PROPERTY = settings(deadline=None, max_examples=60, derandomize=True)
+
+
+@PROPERTY
+@given(length_and_levels())
+def test_level_sizes_halve_rounding_up(nl):
+    n, levels = nl
+    sizes = level_sizes(n, levels)
+    assert sizes == [-(-n // 2**l) for l in range(levels + 1)]  # N, ceil(N/2), ceil(N/4), ...
+    # level l keeps every 2^l-th sample
+    assert sizes == [len(range(0, n, 2**l)) for l in range(levels + 1)]
+    top = max_levels(n)
+    assert level_sizes(n, top)[-1] == 1 and (top == 0 or level_sizes(n, top - 1)[-1] > 1)  # the fewest levels to 1
+    with pytest.raises(ValueError, match="levels"):
+        level_sizes(n, top + 1)
+
+
+@PROPERTY
+@given(length_and_levels(), st.integers(1, 4), st.floats(0.1, 100.0), st.integers(0, 2**32 - 1))
+def test_lossless_pyramid_is_exact_for_any_euclidean_track(nl, dim, scale, seed):
+    n, levels = nl
+    x = np.random.default_rng(seed).normal(size=(n, dim)) * scale
+    p, codes = analyze(x, levels, drop=0)
+    assert codes is None and p.levels == levels and p.coarse.shape == (level_sizes(n, levels)[-1], dim)
+    y = synthesize(p)
+    assert isinstance(y, np.ndarray) and y.dtype == np.float64  # the NumPy path
+    np.testing.assert_allclose(y, x, rtol=0, atol=1e-9)
+
+
+@PROPERTY
+@given(length_and_levels(), st.sampled_from(["uniform", "walk"]), st.integers(0, 2**32 - 1))
+def test_lossless_pyramid_is_exact_for_any_unit_quaternion_track(nl, kind, seed):
+    n, levels = nl
+    rng = np.random.default_rng(seed)
+    if kind == "uniform":  # independent random rotations: neighbours up to 180 degrees apart
+        q = rng.normal(size=(n, 4))
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+    else:  # a smooth-ish walk, with sign flips everywhere
+        q = quat.exp(np.cumsum(rng.normal(size=(n, 3)) * 0.3, 0)) * rng.choice([-1.0, 1.0], (n, 1))
+    p, codes = analyze(q, levels, "quaternion", drop=0)
+    assert codes is None and p.levels == levels and p.coarse.shape == (level_sizes(n, levels)[-1], 4)
+    y = synthesize(p)
+    assert isinstance(y, np.ndarray) and y.dtype == np.float64
+    assert float(np.max(quat.geodesic_distance(y, q))) < 1e-9
+
+
+@PROPERTY
+@given(length_and_levels(), st.integers(1, 4), st.floats(1e-3, 1.0), st.integers(0, 2**32 - 1))
+def test_quantized_euclidean_error_is_at_most_half_a_step_per_component(nl, dim, step, seed):
+    n, levels = nl
+    x = np.cumsum(np.random.default_rng(seed).normal(size=(n, dim)), 0)
+    p, (coarse_codes, detail_codes) = analyze(x, levels, coarse_step=step, detail_step=step)
+    assert coarse_codes.dtype == np.int64 and all(c is not None for c in detail_codes)
+    np.testing.assert_array_equal(p.coarse, coarse_codes * step)
+    for d, c in zip(p.details, detail_codes):
+        np.testing.assert_array_equal(d, c * step)
+    # closed loop: every sample's error is its own rounding, never piled up across levels
+    assert float(np.max(np.abs(synthesize(p) - x))) <= step / 2 + 1e-9

@@ -34,7 +34,7 @@ from ..errors import InvalidMotionError, JmocFormatError
 from ..kinematics import reference_positions
 from ..pyramid import analyze, max_levels, synthesize
 from ..skeleton import Motion, Skeleton
-from .header import LIMITS, parse_skeleton_text, require, skeleton_text
+from .header import LIMITS, check_limits, parse_skeleton_text, require, skeleton_text
 from .layout import Layout, default_levels, split_motion
 from .tracks import synthesize_groups
 
@@ -216,6 +216,7 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
     recomputing it.
     """
     start = time.perf_counter()
+    check_limits(motion)
     s = motion.skeleton
     split = split_motion(motion)
     skeleton = split.skeleton

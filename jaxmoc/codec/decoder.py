@@ -84,9 +84,19 @@ def read_sections(data: bytes, path=None) -> tuple[dict, dict]:
 def read(data: bytes, path=None) -> Stored:
     """Parse and validate PGA/IK ``.jmoc`` bytes and rebuild every stored trajectory (no IK yet)."""
     sections, meta = read_sections(data, path)
+    meta_offset = sections[b"META"][1]
     if meta["representation"] != "pga":
-        raise JmocFormatError(path, sections[b"META"][1], "this file is error-bounded: it stores every joint's "
+        raise JmocFormatError(path, meta_offset, "this file is error-bounded: it stores every joint's "
                               "rotation, not end-joint trajectories to edit or solve; decode it with decompress")
+    try:
+        return _read_pga(sections, meta, path)
+    except JmocFormatError:
+        raise
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:  # a forged header's fields
+        raise JmocFormatError(path, meta_offset, f"header is malformed ({e.__class__.__name__}: {e})") from None
+
+
+def _read_pga(sections: dict, meta: dict, path) -> Stored:
     meta_offset = sections[b"META"][1]
     skel_raw, skel_offset = sections[b"SKEL"]
     try:
@@ -97,8 +107,13 @@ def read(data: bytes, path=None) -> Stored:
     require(skeleton.num_joints <= LIMITS["joints"], path, skel_offset, "absurd joint count")
     frames = int(meta["frames"])
     mm, tr = meta["model"], meta["tracks"]
-    chain, joints, animated = tuple(tr["chain"]), tuple(mm["joints"]), tuple(tr["animated"])
-    end_points = tuple(tr["end_points"])
+    chain, joints = tuple(int(c) for c in tr["chain"]), tuple(int(j) for j in mm["joints"])
+    animated, end_points = tuple(int(a) for a in tr["animated"]), tuple(int(e) for e in tr["end_points"])
+    steps = {kind: float(tr["steps"][kind]) for kind in ("position", "root", "rotation")}
+    require(all(math.isfinite(x) and x > 0 for x in steps.values())
+            and all(math.isfinite(float(mm[k])) and float(mm[k]) > 0 for k in ("model_step", "mean_step_deg")),
+            path, meta_offset, "bad quantization steps")
+    IKOptions(**meta["ik"]).solver()  # the decoder's solve must be one this version knows
     j_count = skeleton.num_joints
     require(sorted(chain + joints) == list(range(j_count)), path, meta_offset,
             "model and chain joints do not cover the skeleton")
@@ -119,7 +134,6 @@ def read(data: bytes, path=None) -> Stored:
     model = dequantize_model(ModelCodes(mean_codes, active, geo_codes, np.asarray(mm["variances"], np.float32)),
                              joints, mm["form"], mm["model_step"], mm["mean_step_deg"])
 
-    steps = tr["steps"]
     tracks = iter(track_codes)
     decoded = {}
     for group in layout.groups:

@@ -19,19 +19,15 @@ import time
 import numpy as np
 
 from ..bitstream import encode_varints, pack
-from ..errors import InvalidMotionError
 from ..pga import PoseModel
 from ..pyramid import analyze, max_levels
 from ..skeleton import Motion
-from .header import skeleton_text
+from .header import check_limits, skeleton_text
 from .layout import Layout, default_levels, split_motion
 from .model import quantize_model
 from .settings import CodecSettings
 
-__all__ = ["Encoded", "encode", "MAX_CODE"]
-
-#: Largest magnitude of a quantized value; a larger one means an absurd value or step.
-MAX_CODE = 2**40
+__all__ = ["Encoded", "encode"]
 
 
 @dataclasses.dataclass
@@ -67,6 +63,7 @@ def encode(motion: Motion, settings: CodecSettings = CodecSettings(), *, positio
     frames = motion.num_frames
     split = split_motion(motion)
     end_points = s.end_points(settings.end_joints)
+    check_limits(motion, len(end_points), settings.geodesics)
     if positions is None:
         from ..kinematics import motion_global_positions
 
@@ -97,11 +94,6 @@ def encode(motion: Motion, settings: CodecSettings = CodecSettings(), *, positio
                                detail_step=step)
             track_codes.append(codes)
     codes = layout.flatten(model_codes.mean, model_codes.geodesics, track_codes)
-    if codes.size and np.abs(codes).max() > MAX_CODE:
-        raise InvalidMotionError(
-            f"a value is too large to quantize ({np.abs(codes).max():.3g} steps); positions beyond ~1e6 file units "
-            "or a step near zero are not motion capture: check the file's values and the steps")
-
     meta = {
         "frames": frames,
         "frame_time": motion.frame_time,

@@ -5,13 +5,15 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from ..errors import JmocFormatError
 from ..io.asfamc import format_asf, parse_asf
 from ..io.bvh import format_hierarchy, parse_hierarchy
 from ..pyramid import max_levels
 from ..skeleton import Skeleton
 
-__all__ = ["LIMITS", "SECTIONS", "REPRESENTATIONS", "require", "read_meta", "skeleton_text", "parse_skeleton_text"]
+__all__ = ["LIMITS", "MAX_COORDINATE", "check_limits", "SECTIONS", "REPRESENTATIONS", "require", "read_meta", "skeleton_text", "parse_skeleton_text"]
 
 #: Caps a reader checks before allocating anything.
 LIMITS = {"frames": 10_000_000, "joints": 2_000, "end_points": 500, "geodesics": 6_000, "levels": 30}
@@ -19,6 +21,30 @@ LIMITS = {"frames": 10_000_000, "joints": 2_000, "end_points": 500, "geodesics":
 SECTIONS = (b"META", b"SKEL", b"CODE")
 #: What a version-2 header may name as its representation.
 REPRESENTATIONS = ("pga", "bounded")
+
+
+#: Largest magnitude of a coordinate (file units) that the encoders accept: no motion capture is
+#: a million units across, and anything larger would overflow the quantizer's integers.
+MAX_COORDINATE = 1e6
+
+
+def check_limits(motion, end_points: int = 0, geodesics: int = 0) -> None:
+    """Refuse, before any work, a motion that a reader would refuse or that cannot be quantized:
+    more joints, frames, end points or geodesics than :data:`LIMITS`, or coordinates beyond
+    :data:`MAX_COORDINATE`."""
+    from ..errors import InvalidMotionError
+
+    s = motion.skeleton
+    for what, count, cap in (("joints", s.num_joints, LIMITS["joints"]), ("frames", motion.num_frames, LIMITS["frames"]),
+                             ("end points", end_points, LIMITS["end_points"]),
+                             ("geodesics", geodesics, LIMITS["geodesics"])):
+        if count > cap:
+            raise InvalidMotionError(f"{count} {what} is more than a .jmoc file holds ({cap})")
+    for what, values in (("root position", motion.root_positions), ("offset", s.offsets), ("End Site", s.end_sites),
+                         ("translation", motion.joint_translations)):
+        if values is not None and np.size(values) and np.abs(values).max() > MAX_COORDINATE:
+            raise InvalidMotionError(f"a {what} of {np.abs(values).max():.3g} file units is out of range "
+                                     f"(more than {MAX_COORDINATE:.0e}): not motion capture")
 
 
 def require(condition, path, offset, message):

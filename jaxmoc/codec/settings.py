@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from ..errors import InvalidSettingsError
 from ..ik import IKOptions
 
 __all__ = ["CodecSettings", "settings_of"]
@@ -42,6 +43,26 @@ class CodecSettings:
     mean_step_deg: float = 0.05
     form: str = "sum"
     ik: IKOptions = IKOptions()
+
+    def __post_init__(self):
+        def positive(name):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise InvalidSettingsError(f"{name} must be a positive number, got {value!r}")
+
+        for name in ("position_step_cm", "root_step_cm", "rotation_step_deg", "model_step", "mean_step_deg"):
+            positive(name)
+        if not (isinstance(self.geodesics, int) and self.geodesics >= 1):
+            raise InvalidSettingsError(f"geodesics must be a whole number >= 1, got {self.geodesics!r}",
+                                       cli=f"--geodesics must be a whole number >= 1, got {self.geodesics!r}")
+        if self.levels is not None and not (isinstance(self.levels, int) and self.levels >= 0):
+            raise InvalidSettingsError(f"levels must be a whole number >= 0, got {self.levels!r}",
+                                       cli=f"--levels must be a whole number >= 0, got {self.levels!r}")
+        if not (isinstance(self.drop_levels, int) and self.drop_levels >= 0):
+            raise InvalidSettingsError(f"drop_levels must be a whole number >= 0, got {self.drop_levels!r}",
+                                       cli=f"--drop-levels must be a whole number >= 0, got {self.drop_levels!r}")
+        if self.form not in ("sum", "product"):
+            raise InvalidSettingsError(f"form must be 'sum' or 'product', got {self.form!r}")
 
     def track_steps(self, cm_per_unit: float) -> dict:
         """Quantization step per track kind, as stored: ``position``/``root`` in file units, ``rotation`` in radians."""

@@ -20,7 +20,7 @@ from ..skeleton import POSITION_CHANNELS, ROTATION_CHANNELS, Motion, Skeleton, d
 
 __all__ = [
     "read_bvh", "write_bvh", "parse_bvh", "format_bvh", "parse_hierarchy", "format_hierarchy", "channel_values",
-    "motion_from_channels",
+    "motion_from_channels", "format_number",
 ]
 
 KNOWN_CHANNELS = POSITION_CHANNELS + ROTATION_CHANNELS
@@ -380,7 +380,8 @@ def read_bvh(path: str | os.PathLike, cm_per_unit: float | None = None) -> Motio
     return parse_bvh(read_text(path), path, cm_per_unit)
 
 
-def _fmt(x: float) -> str:
+def format_number(x: float) -> str:
+    """A value as BVH files here write it: 6 decimals, trailing zeros and point dropped, ``-0`` as ``0``."""
     s = f"{x:.6f}".rstrip("0").rstrip(".")
     return "0" if s in ("-0", "") else s
 
@@ -411,11 +412,11 @@ def format_hierarchy(skeleton: Skeleton) -> str:
             out.write(f"{pad}}}\n")
             continue
         out.write(f"{pad}{'ROOT' if j == 0 else 'JOINT'} {skel.names[j]}\n{pad}{{\n")
-        out.write(f"{pad}\tOFFSET {' '.join(_fmt(v) for v in skel.offsets[j])}\n")
+        out.write(f"{pad}\tOFFSET {' '.join(format_number(v) for v in skel.offsets[j])}\n")
         if skel.channels[j]:
             out.write(f"{pad}\tCHANNELS {len(skel.channels[j])} {' '.join(skel.channels[j])}\n")
         for s in ends[j]:
-            out.write(f"{pad}\tEnd Site\n{pad}\t{{\n{pad}\t\tOFFSET {' '.join(_fmt(v) for v in skel.end_sites[s])}\n{pad}\t}}\n")
+            out.write(f"{pad}\tEnd Site\n{pad}\t{{\n{pad}\t\tOFFSET {' '.join(format_number(v) for v in skel.end_sites[s])}\n{pad}\t}}\n")
         stack.append((-1, depth))
         stack.extend((c, depth + 1) for c in reversed(children[j]))
     return out.getvalue()
@@ -428,7 +429,7 @@ def format_bvh(motion: Motion) -> str:
     out.write(f"MOTION\nFrames: {motion.num_frames}\nFrame Time: {motion.frame_time:.8g}\n")
     values = channel_values(motion)
     for row in values:
-        out.write(" ".join(_fmt(v) for v in row))
+        out.write(" ".join(format_number(v) for v in row))
         out.write("\n")
     return out.getvalue()
 

@@ -97,7 +97,8 @@ def check_output(path: str | os.PathLike, force: bool = False, inputs: Iterable[
             raise JaxmocError(f"{path}: is the input file {source}; write the output to another path")
     if _stat(path, follow=False) is not None:
         if not force:
-            raise JaxmocError(f"{path}: file exists; pass force=True (CLI: --force) to overwrite it")
+            raise JaxmocError(f"{path}: file exists; pass force=True to overwrite it",
+                              cli=f"{path}: file exists; pass --force to overwrite it")
         if st is not None and not stat.S_ISREG(st.st_mode):
             raise JaxmocError(f"{path}: exists and is not a regular file; not replacing it")
     return path
@@ -150,7 +151,8 @@ def atomic_write(
             try:  # link(2) never replaces: a file that appeared since the check is kept
                 os.link(tmp, path)
             except FileExistsError:
-                raise JaxmocError(f"{path}: file exists; pass force=True (CLI: --force) to overwrite it") from None
+                raise JaxmocError(f"{path}: file exists; pass force=True to overwrite it",
+                              cli=f"{path}: file exists; pass --force to overwrite it") from None
             except OSError as e:
                 if e.errno not in _NO_HARD_LINKS:
                     raise
@@ -202,7 +204,8 @@ def load(
             skeleton = read_asf(check_input(skeleton), cm_per_unit)
         return read_amc(path, skeleton, frame_time or DEFAULT_AMC_FRAME_TIME)
     if suffix == ".asf":
-        raise JaxmocError(f"{path}: an ASF file holds a skeleton only; load the AMC with skeleton={str(path)!r}")
+        raise JaxmocError(f"{path}: an ASF file holds a skeleton only; load the AMC with skeleton={str(path)!r}",
+                          cli=f"{path}: an ASF file holds a skeleton only; load the AMC with --skeleton {path}")
     raise JaxmocError(f"{path}: unknown motion format {suffix!r}; expected .bvh or .amc (with its .asf)")
 
 
@@ -211,7 +214,8 @@ def _find_asf(amc: Path) -> Path:
     for c in candidates:
         if amc.stem.startswith(c.stem) or amc.stem.split("_")[0] == c.stem.split("_")[0]:
             return c
-    raise MotionFormatError(amc, None, "an AMC file needs its ASF skeleton: pass skeleton='SUBJECT.asf'")
+    raise MotionFormatError(amc, None, "an AMC file needs its ASF skeleton: pass skeleton='SUBJECT.asf'",
+                            cli="an AMC file needs its ASF skeleton: pass --skeleton SUBJECT.asf")
 
 
 def save(
@@ -239,7 +243,13 @@ def save(
         check_output(asf_path, force, inputs)
         amc_text = format_amc(motion)
         asf_text = format_asf(motion.skeleton)
+        asf_existed = os.path.lexists(asf_path)
         atomic_write(asf_path, asf_text, force, inputs=inputs)
-        atomic_write(path, amc_text, force, inputs=inputs)
+        try:
+            atomic_write(path, amc_text, force, inputs=inputs)
+        except BaseException:
+            if not asf_existed:  # no half of a pair left behind (a replaced .asf cannot be restored)
+                os.unlink(asf_path)
+            raise
         return [asf_path, path]
     raise JaxmocError(f"{path}: unknown output format {suffix!r}; expected .bvh or .amc")
