@@ -195,28 +195,38 @@ def decode_varints(data: bytes, count: int, path=None, offset: int = 0) -> np.nd
         raise JmocFormatError(path, offset, f"negative integer count {count}")
     if count > n:
         raise JmocFormatError(path, offset, f"integer stream of {n} bytes cannot hold {count} values")
-    out = np.empty(count, np.int64)
-    i = 0
-    pos = 0
-    while i < count:
-        start = pos
-        shift = 0
-        x = 0
-        while True:
-            if pos >= n:
-                raise JmocFormatError(path, offset + pos, f"integer stream ends inside value {i} of {count} "
-                                      f"(it starts at byte {offset + start})")
-            b = data[pos]
-            if shift == 63 and b > 1:
-                raise JmocFormatError(path, offset + pos, f"malformed integer {i} in stream: more than 64 bits "
-                                      f"(it starts at byte {offset + start})")
-            pos += 1
-            x |= (b & 0x7F) << shift
-            if b < 0x80:
-                break
-            shift += 7
-        out[i] = (x >> 1) ^ -(x & 1)
-        i += 1
-    if pos != n:
-        raise JmocFormatError(path, offset + pos, f"{n - pos} bytes left over after {count} integers")
+    if count == 0:
+        if n:
+            raise JmocFormatError(path, offset, f"{n} bytes left over after 0 integers")
+        return np.zeros(0, np.int64)
+    # Vectorized: a varint ends at each byte below 0x80; byte k of a varint carries bits 7k..7k+6.
+    raw = np.frombuffer(data, np.uint8)
+    ends = np.flatnonzero(raw < 0x80)
+    starts = np.concatenate([[0], ends[:-1] + 1])
+    lengths = ends - starts + 1
+    long = np.flatnonzero(lengths[:count] > 10) if len(ends) else np.zeros(0, int)
+    tenth_big = np.flatnonzero((lengths[:count] == 10) & (raw[np.minimum(ends[:count], n - 1)] > 1)) if len(ends) else long
+    bad = min([int(x) for x in (long[:1].tolist() + tenth_big[:1].tolist())], default=None)
+    if len(ends) < count:
+        first_missing = len(ends)
+        if bad is None or bad >= first_missing:
+            # the values before run correctly; the next one runs past the end (or is over 64 bits first)
+            start = int(starts[first_missing]) if first_missing < len(starts) else (int(ends[-1]) + 1 if len(ends) else 0)
+            if n - start > 10 or (n - start == 10 and raw[start + 9] > 1):
+                raise JmocFormatError(path, offset + start + min(9, n - start - 1), f"malformed integer "
+                                      f"{first_missing} in stream: more than 64 bits (it starts at byte {offset + start})")
+            raise JmocFormatError(path, offset + n, f"integer stream ends inside value {first_missing} of {count} "
+                                  f"(it starts at byte {offset + start})")
+    if bad is not None:
+        start = int(starts[bad])
+        raise JmocFormatError(path, offset + start + 9, f"malformed integer {bad} in stream: more than 64 bits "
+                              f"(it starts at byte {offset + start})")
+    stop = int(ends[count - 1]) + 1
+    if stop != n:
+        raise JmocFormatError(path, offset + stop, f"{n - stop} bytes left over after {count} integers")
+    used = raw[:stop].astype(np.uint64)
+    shifts = (np.arange(stop) - np.repeat(starts[:count], lengths[:count])).astype(np.uint64) * np.uint64(7)
+    parts = (used & np.uint64(0x7F)) << shifts
+    x = np.bitwise_or.reduceat(parts, starts[:count])
+    out = ((x >> np.uint64(1)) ^ (np.uint64(0) - (x & np.uint64(1)))).view(np.int64)
     return out

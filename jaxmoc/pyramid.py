@@ -32,7 +32,6 @@ import numpy as np
 
 from . import quaternions as quat
 from .errors import InvalidMotionError
-from .errors import InvalidMotionError
 
 __all__ = ["Pyramid", "analyze", "synthesize", "max_levels", "level_sizes", "drop_finest", "from_codes", "Space"]
 

@@ -132,3 +132,20 @@ def raises_at(path, line, message, call):
     return info.value
 
 
+
+
+def line_is(text, exact, nth=1):
+    """1-based number of the ``nth`` line of ``text`` that is ``exact`` once stripped."""
+    return [i for i, l in enumerate(text.splitlines(), start=1) if l.strip() == exact][nth - 1]
+
+
+def line_starting(text, start, nth=1):
+    """1-based number of the ``nth`` line of ``text`` that starts with ``start`` once stripped."""
+    return [i for i, l in enumerate(text.splitlines(), start=1) if l.strip().startswith(start)][nth - 1]
+
+
+def with_line(text, number, new):
+    """``text`` with its line ``number`` (1-based) replaced by ``new`` (which may hold several lines)."""
+    lines = text.splitlines()
+    lines[number - 1] = new
+    return "\n".join(lines) + "\n"

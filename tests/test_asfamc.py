@@ -8,29 +8,13 @@ from jaxmoc.errors import MotionFormatError
 from jaxmoc.io import SAMPLES, asfamc
 from jaxmoc.io.asfamc import format_amc, format_asf, parse_amc, parse_asf
 
-from helpers import AMC_FILES, data_file, raises_at
+from helpers import AMC_FILES, data_file, line_is, line_starting, raises_at, with_line
 
 RUN_AMC, RUN_ASF = SAMPLES["run"]
 
 
 def rotation_gap(a, b):
     return float(np.max(np.abs(np.abs(np.sum(a * b, -1)) - 1)))
-
-
-def line_of(text, exact, nth=1):
-    """1-based number of the ``nth`` line of ``text`` that is ``exact`` once stripped."""
-    return [i for i, l in enumerate(text.splitlines(), start=1) if l.strip() == exact][nth - 1]
-
-
-def line_starting(text, start, nth=1):
-    return [i for i, l in enumerate(text.splitlines(), start=1) if l.strip().startswith(start)][nth - 1]
-
-
-def with_line(text, number, new):
-    """``text`` with its line ``number`` (1-based) replaced by ``new`` (which may hold several lines)."""
-    lines = text.splitlines()
-    lines[number - 1] = new
-    return "\n".join(lines) + "\n"
 
 
 @pytest.mark.parametrize("amc,asf", AMC_FILES)
@@ -113,7 +97,7 @@ HIER_END = [i for i, l in enumerate(ASF.splitlines(), start=1) if l.strip() == "
 def begin_of(text, name):
     """Line of the 'begin' of bone ``name``'s block."""
     lines = text.splitlines()
-    n = line_of(text, f"name {name}")
+    n = line_is(text, f"name {name}")
     return max(i for i in range(1, n) if lines[i - 1].strip() == "begin")
 
 
@@ -134,7 +118,7 @@ def _asf_case(case):
         return text, line, "bone 'lfoot' is listed as its own child"
     if case == "two_parents":
         text, line = add_to_hierarchy("rfemur ltibia")
-        return text, line, rf"bone 'ltibia' already has the parent 'lfemur' \(line {line_of(ASF, 'lfemur ltibia')}\)"
+        return text, line, rf"bone 'ltibia' already has the parent 'lfemur' \(line {line_is(ASF, 'lfemur ltibia')}\)"
     if case == "undefined_parent":
         text, line = add_to_hierarchy("nosuchbone ltoes")
         return text, line, "hierarchy names 'nosuchbone', which is not a bone"
@@ -146,19 +130,19 @@ def _asf_case(case):
         return text, line, "the root cannot be the child of a bone"
     if case == "orphan_branch":
         text = ASF.replace("root lhipjoint rhipjoint lowerback", "root rhipjoint lowerback")
-        return text, line_of(ASF, "lhipjoint lfemur"), "bone 'lhipjoint' has children but no parent"
+        return text, line_is(ASF, "lhipjoint lfemur"), "bone 'lhipjoint' has children but no parent"
     if case == "bone_not_in_hierarchy":
         text = ASF.replace("    lfoot ltoes\n", "")
         return text, begin_of(ASF, "ltoes"), "bone 'ltoes' is not in the :hierarchy"
     if case == "duplicate_bone_name":
-        line = line_of(ASF, "name rfemur")
+        line = line_is(ASF, "name rfemur")
         return (with_line(ASF, line, "     name lfemur"), line,
-                rf"duplicate bone name 'lfemur' \(first at line {line_of(ASF, 'name lfemur')}\)")
+                rf"duplicate bone name 'lfemur' \(first at line {line_is(ASF, 'name lfemur')}\)")
     if case == "bone_named_root":
-        line = line_of(ASF, "name ltoes")
+        line = line_is(ASF, "name ltoes")
         return with_line(ASF, line, "     name root"), line, "a bone cannot be named 'root'"
     if case == "name_without_word":
-        line = line_of(ASF, "name ltoes")
+        line = line_is(ASF, "name ltoes")
         return with_line(ASF, line, "     name"), line, "a bone name is one word"
     if case == "length_1e308":
         line = line_starting(ASF, "length 7.54288")
@@ -211,19 +195,19 @@ def test_hostile_asf_is_one_error_naming_file_and_line(tmp_path, case):
 def test_the_hierarchy_end_line_is_found():
     lines = ASF.splitlines()
     assert lines[HIER_END - 1].strip() == "end" and not any(l.strip() for l in lines[HIER_END:])
-    assert line_of(ASF, ":hierarchy") < HIER_END
+    assert line_is(ASF, ":hierarchy") < HIER_END
 
 
 def test_too_many_bones_refused(monkeypatch):
     monkeypatch.setattr(asfamc, "MAX_JOINTS", 3)
-    raises_at("<input>", line_of(ASF, "end", nth=4), "more than 3 bones", lambda: parse_asf(ASF))
+    raises_at("<input>", line_is(ASF, "end", nth=4), "more than 3 bones", lambda: parse_asf(ASF))
 
 
 # ---------------------------------------------------------------- hostile AMC
 
 AMC = RUN_AMC.read_text()
-F1 = line_of(AMC, "1")  # the line of frame number 1
-F3 = line_of(AMC, "3")
+F1 = line_is(AMC, "1")  # the line of frame number 1
+F3 = line_is(AMC, "3")
 RTIBIA1 = line_starting(AMC, "rtibia ")
 
 
@@ -252,10 +236,10 @@ def _amc_case(case):
     if case == "value_underscore":
         return with_line(AMC, RTIBIA1, "rtibia 10_8"), RTIBIA1, "expected numbers"
     if case == "bone_missing_from_frame":
-        return with_line(AMC, RTIBIA1, ""), line_of(AMC, "2"), "frame 1 lacks bone 'rtibia'"
+        return with_line(AMC, RTIBIA1, ""), line_is(AMC, "2"), "frame 1 lacks bone 'rtibia'"
     if case == "last_frame_truncated":
         lines = AMC.splitlines()
-        return "\n".join(lines[:-3]) + "\n", line_of(AMC, "141"), r"last frame \(141\) lacks bone"
+        return "\n".join(lines[:-3]) + "\n", line_is(AMC, "141"), r"last frame \(141\) lacks bone"
     raise KeyError(case)
 
 

@@ -20,7 +20,7 @@ import jaxmoc
 import jaxmoc.cli
 from jaxmoc.codec import CodecSettings, encode
 
-from helpers import ROOT
+from helpers import ROOT, line_is, with_line
 
 WALK = jaxmoc.sample_path("walk")
 RUN_AMC, RUN_ASF = jaxmoc.io.SAMPLES["run"]
@@ -350,18 +350,6 @@ def c_jmoc_empty(tmp, data, mp):
 # through the CLI: the one line names the file and the line, ``info`` reads only, and ``compress``
 # refuses before any work.
 
-def _line_of(text, exact, nth=1):
-    """1-based number of the ``nth`` line of ``text`` that is ``exact`` once stripped."""
-    return [i for i, l in enumerate(text.splitlines(), start=1) if l.strip() == exact][nth - 1]
-
-
-def _with_line(text, number, new):
-    """``text`` with its line ``number`` (1-based) replaced by ``new`` (which may hold several lines)."""
-    lines = text.splitlines()
-    lines[number - 1] = new
-    return "\n".join(lines) + "\n"
-
-
 def _bvh_frames_99999999999(tmp):
     lines, start = _motion_lines(WALK)
     assert lines[start - 2].startswith("Frames:")
@@ -403,17 +391,17 @@ def c_bvh_frame_1e308_compress(tmp, data, mp):
 
 def c_bvh_offset_1e308(tmp, data, mp):
     text = WALK.read_text()
-    line = _line_of(text, "OFFSET 1.24777 -1.64261 0.71711")  # LeftHip's
+    line = line_is(text, "OFFSET 1.24777 -1.64261 0.71711")  # LeftHip's
     bad = tmp / "offset1e308.bvh"
-    bad.write_text(_with_line(text, line, "\t\t\tOFFSET 1.24777 1e308 0.71711"))
+    bad.write_text(with_line(text, line, "\t\t\tOFFSET 1.24777 1e308 0.71711"))
     return ["info", bad], (f"{bad}:{line}: ", "OFFSET: 1e+308 is out of range")
 
 
 def c_bvh_duplicate_joint_name(tmp, data, mp):
     text = WALK.read_text()
-    first, second = _line_of(text, "JOINT LHipJoint"), _line_of(text, "JOINT LeftHip")
+    first, second = line_is(text, "JOINT LHipJoint"), line_is(text, "JOINT LeftHip")
     bad = tmp / "dup.bvh"
-    bad.write_text(_with_line(text, second, "\t\tJOINT LHipJoint"))
+    bad.write_text(with_line(text, second, "\t\tJOINT LHipJoint"))
     return ["info", bad], (f"{bad}:{second}: ", f"duplicate joint name 'LHipJoint' (first at line {first})")
 
 
@@ -421,7 +409,7 @@ def c_asf_hierarchy_cycle(tmp, data, mp):
     text = RUN_ASF.read_text().replace("root lhipjoint rhipjoint lowerback", "root rhipjoint lowerback")
     end = [i for i, l in enumerate(text.splitlines(), start=1) if l.strip() == "end"][-1]  # the :hierarchy's
     asf, amc = tmp / "09.asf", tmp / "09_06_run.amc"
-    asf.write_text(_with_line(text, end, "    ltoes lhipjoint\n  end"))
+    asf.write_text(with_line(text, end, "    ltoes lhipjoint\n  end"))
     shutil.copyfile(RUN_AMC, amc)
     return ["info", amc, "--skeleton", asf], (f"{asf}:{end}: ", "cycle: lhipjoint -> lfemur -> ltibia -> lfoot -> ltoes -> lhipjoint")
 
@@ -435,14 +423,14 @@ def _run_amc_with(tmp, edit):
 
 def c_amc_bone_twice_in_a_frame(tmp, data, mp):
     rtibia = [i for i, l in enumerate(RUN_AMC.read_text().splitlines(), start=1) if l.startswith("rtibia ")][0]
-    amc, asf = _run_amc_with(tmp, lambda t: _with_line(t, rtibia, t.splitlines()[rtibia - 1] + "\n" + t.splitlines()[rtibia - 1]))
+    amc, asf = _run_amc_with(tmp, lambda t: with_line(t, rtibia, t.splitlines()[rtibia - 1] + "\n" + t.splitlines()[rtibia - 1]))
     return (["info", amc, "--skeleton", asf],
             (f"{amc}:{rtibia + 1}: ", f"bone 'rtibia' is listed twice in frame 1 (first at line {rtibia})"))
 
 
 def c_amc_frame_numbers_skip(tmp, data, mp):
-    third = _line_of(RUN_AMC.read_text(), "3")
-    amc, asf = _run_amc_with(tmp, lambda t: _with_line(t, third, "4"))  # frames 1, 2, 4
+    third = line_is(RUN_AMC.read_text(), "3")
+    amc, asf = _run_amc_with(tmp, lambda t: with_line(t, third, "4"))  # frames 1, 2, 4
     return ["info", amc, "--skeleton", asf], (f"{amc}:{third}: ", "frame number 4 after frame 2 skips")
 
 

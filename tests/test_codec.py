@@ -81,77 +81,128 @@ def test_file_holds_everything_decode_in_a_fresh_process(walk_file, tmp_path):
     np.testing.assert_allclose(np.load(tmp_path / "p.npy"), here, atol=1e-4)
 
 
+#: The sections an encoded file holds, in order (checked against the walk's file below).
+SECTIONS = ("META", "SKEL", "CODE")
+#: Where the file is cut: just after each field of the framing.
+CUTS = (["after-magic", "after-version", "after-count"]
+        + [f"after-{tag}-{field}" for tag in SECTIONS for field in ("tag", "method", "stored-length", "raw-length", "bytes")]
+        + ["before-crc", "before-last-byte"])
+#: One seed per bit flip, drawn at collection time from a fixed seed: the flip's byte and bit come
+#: from it and the file's length inside the test.
+FLIP_SEEDS = [int(s) for s in np.random.default_rng(0).integers(2**63, size=60)]
+
+
 def section_bounds(data):
-    offsets = [4, 6, 8]
+    """``{cut name: offset}`` of every field bound of the container (see :data:`CUTS`)."""
+    bounds = {"after-magic": 4, "after-version": 6, "after-count": 8}
     pos = 8
     (count,) = struct.unpack_from("<H", data, 6)
     for _ in range(count):
-        _, _, stored, _ = struct.unpack_from("<4sBII", data, pos)
-        offsets += [pos + 4, pos + 5, pos + 9, pos + 13]
+        tag, _, stored, _ = struct.unpack_from("<4sBII", data, pos)
+        name = tag.decode("ascii")
+        for field, end in (("tag", pos + 4), ("method", pos + 5), ("stored-length", pos + 9), ("raw-length", pos + 13)):
+            bounds[f"after-{name}-{field}"] = end
         pos += 13 + stored
-        offsets.append(pos)
-    return offsets + [len(data) - 4, len(data) - 1]
+        bounds[f"after-{name}-bytes"] = pos
+    bounds.update({"before-crc": len(data) - 4, "before-last-byte": len(data) - 1})
+    return bounds
 
 
-def test_corrupt_files_give_clear_errors(walk_file):
+def test_the_cuts_cover_every_section_bound(walk_file):
     _, enc = walk_file
-    data = enc.data
-    for cut in section_bounds(data):
-        with pytest.raises(JmocFormatError):
-            decode(data[:cut])
-    rng = np.random.default_rng(0)
-    for _ in range(60):
-        b = bytearray(data)
-        i = int(rng.integers(len(b)))
-        b[i] ^= 1 << int(rng.integers(8))
-        with pytest.raises(JmocFormatError) as info:
-            decode(bytes(b))
-        assert info.value.offset is not None
-    with pytest.raises(JmocFormatError, match="magic"):
-        decode(b"JMOX" + data[4:])
+    assert tuple(unpack(enc.data)) == tuple(s.encode() for s in SECTIONS)
+    assert list(section_bounds(enc.data)) == CUTS
+
+
+@pytest.mark.parametrize("cut", CUTS)
+def test_file_cut_at_a_section_bound_gives_a_clear_error(walk_file, cut):
+    _, enc = walk_file
+    offset = section_bounds(enc.data)[cut]
+    with pytest.raises(JmocFormatError):
+        decode(enc.data[:offset])
+
+
+@pytest.mark.parametrize("index", range(len(FLIP_SEEDS)))
+def test_flipped_bit_gives_a_clear_error_with_its_offset(walk_file, index):
+    _, enc = walk_file
+    b = bytearray(enc.data)
+    rng = np.random.default_rng(FLIP_SEEDS[index])
+    i = int(rng.integers(len(b)))
+    bit = int(rng.integers(8))
+    b[i] ^= 1 << bit
+    with pytest.raises(JmocFormatError) as info:
+        decode(bytes(b))
+    assert info.value.offset is not None, (i, bit)
+
+
+def _future_version(data):
     future = bytearray(data)
     future[4:6] = struct.pack("<H", 9)
     future[-4:] = struct.pack("<I", zlib.crc32(bytes(future[:-4])))
-    with pytest.raises(JmocFormatError, match="version 9"):
-        decode(bytes(future))
-    with pytest.raises(JmocFormatError, match="empty"):
-        decode(b"")
+    return bytes(future)
 
 
-def test_forged_headers_with_valid_checksums_are_refused(walk_file):
+@pytest.mark.parametrize("corrupt,message", [
+    (lambda data: b"JMOX" + data[4:], "magic"),
+    (_future_version, "version 9"),
+    (lambda data: b"", "empty"),
+], ids=["wrong-magic", "future-version", "empty"])
+def test_bad_framing_is_named(walk_file, corrupt, message):
+    _, enc = walk_file
+    with pytest.raises(JmocFormatError, match=message):
+        decode(corrupt(enc.data))
+
+
+FORGED = {
+    "frames-1e9": (lambda m: m.update(frames=10**9), "frame count"),
+    "k-1e6": (lambda m: m["model"].update(k=10**6), "geodesic"),
+    "levels-40": (lambda m: m["tracks"].update(levels=40), "levels"),
+    "end-point-1e6": (lambda m: m["tracks"].update(end_points=[10**6]), "end point"),
+    "frames-times-4": (lambda m: m.update(frames=m["frames"] * 4), "fewer than"),
+    "no-model": (lambda m: m.pop("model"), "malformed"),
+}
+
+
+@pytest.mark.parametrize("forgery", FORGED)
+def test_forged_headers_with_valid_checksums_are_refused(walk_file, forgery):
     _, enc = walk_file
     sections = unpack(enc.data)
-    meta = json.loads(sections[b"META"][0])
+    change, message = FORGED[forgery]
+    m = json.loads(sections[b"META"][0])
+    change(m)
+    forged = pack([(b"META", json.dumps(m).encode()), (b"SKEL", sections[b"SKEL"][0]), (b"CODE", sections[b"CODE"][0])])
+    with pytest.raises(JmocFormatError, match=message):
+        decode(forged)
 
-    def rebuilt(change):
-        m = json.loads(json.dumps(meta))
-        change(m)
-        return pack([(b"META", json.dumps(m).encode()), (b"SKEL", sections[b"SKEL"][0]), (b"CODE", sections[b"CODE"][0])])
 
-    for change, message in [
-        (lambda m: m.update(frames=10**9), "frame count"),
-        (lambda m: m["model"].update(k=10**6), "geodesic"),
-        (lambda m: m["tracks"].update(levels=40), "levels"),
-        (lambda m: m["tracks"].update(end_points=[10**6]), "end point"),
-        (lambda m: m.update(frames=meta["frames"] * 4), "fewer than"),
-        (lambda m: m.pop("model"), "malformed"),
-    ]:
-        with pytest.raises(JmocFormatError, match=message):
-            decode(rebuilt(change))
+def test_forged_skeleton_with_a_valid_checksum_is_refused(walk_file):
+    _, enc = walk_file
+    sections = unpack(enc.data)
     with pytest.raises(JmocFormatError, match="skeleton"):
         decode(pack([(b"META", sections[b"META"][0]), (b"SKEL", b"HIERARCHY\nROOT x\n{"), (b"CODE", sections[b"CODE"][0])]))
 
 
-def test_bad_motions_are_refused(load_data):
-    m = load_data("bvh/131_02_max.bvh")
+def _nan_rotation(m):
     bad = np.array(m.rotations[:10])
     bad[3, 4, 0] = np.nan
-    with pytest.raises(InvalidMotionError, match="NaN"):
-        jaxmoc.Motion(m.skeleton, m.frame_time, m.root_positions[:10], bad)
-    with pytest.raises(InvalidMotionError, match="at least one frame"):
-        jaxmoc.Motion(m.skeleton, m.frame_time, m.root_positions[:0], m.rotations[:0])
-    with pytest.raises(InvalidMotionError, match="no joint or End Site"):
-        encode(m.slice(0, 20), CodecSettings(end_joints=("NotAJoint",)))
+    jaxmoc.Motion(m.skeleton, m.frame_time, m.root_positions[:10], bad)
+
+
+BAD_MOTIONS = {
+    "nan-rotation": (_nan_rotation, "NaN"),
+    "no-frames": (lambda m: jaxmoc.Motion(m.skeleton, m.frame_time, m.root_positions[:0], m.rotations[:0]),
+                  "at least one frame"),
+    "unknown-end-joint": (lambda m: encode(m.slice(0, 20), CodecSettings(end_joints=("NotAJoint",))),
+                          "no joint or End Site"),
+}
+
+
+@pytest.mark.parametrize("case", BAD_MOTIONS)
+def test_bad_motions_are_refused(load_data, case):
+    m = load_data("bvh/131_02_max.bvh")
+    build, message = BAD_MOTIONS[case]
+    with pytest.raises(InvalidMotionError, match=message):
+        build(m)
 
 
 def test_describe_reads_the_header(walk_file):

@@ -66,12 +66,17 @@ def test_model_gradient_matches_finite_differences(walk):
     params = research.parameters_of(model)
     norm = research.norm(grad)
     steepest = jax.tree.map(lambda g: g / norm, grad)
-    for direction, rtol in ((steepest, 0.05), (_unit(params, np.random.default_rng(0)), 0.1)):
+    # along the gradient the derivative is ``norm`` itself; a random direction sees a small part of
+    # it (about 0.65 of a norm near 11; central differences give 0.66 at eps 1e-2, 0.68 at 3e-3),
+    # so its check is relative only: an absolute term scaled by ``norm`` would let a third through
+    random = _unit(params, np.random.default_rng(0))
+    for direction, rtol, atol in ((steepest, 0.05, 0.02 * norm), (random, 0.1, 0.0)):
         eps = 1e-2
         plus = _distortion(model, research.moved(params, direction, eps), problem, t)
         minus = _distortion(model, research.moved(params, direction, -eps), problem, t)
         fd = (plus - minus) / (2 * eps)
-        assert fd == pytest.approx(_dot(grad, direction), rel=rtol, abs=0.02 * norm)
+        assert fd == pytest.approx(_dot(grad, direction), rel=rtol, abs=atol), (fd, _dot(grad, direction))
+    assert abs(_dot(grad, random)) > 0.02 * norm  # not vacuous: the random direction sees the gradient
     assert norm > 1.0  # the plain PGA basis is not a stationary point of the decoded distortion
 
 

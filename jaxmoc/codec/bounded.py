@@ -34,7 +34,7 @@ from ..errors import InvalidMotionError, JmocFormatError
 from ..kinematics import reference_positions
 from ..pyramid import analyze, max_levels, synthesize
 from ..skeleton import Motion, Skeleton
-from .header import LIMITS, check_limits, parse_skeleton_text, require, skeleton_text
+from .header import LIMITS, check_limits, read_skeleton, require, skeleton_text
 from .layout import Layout, default_levels, split_motion
 from .tracks import synthesize_groups
 
@@ -312,14 +312,8 @@ def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
         raise JmocFormatError(path, meta_offset, f"header is malformed ({e.__class__.__name__}: {e})") from None
     require(1 <= frames <= LIMITS["frames"], path, meta_offset, f"absurd frame count {frames}")
     require(0 <= levels <= min(LIMITS["levels"], max_levels(frames)), path, meta_offset, "bad pyramid levels")
-    skel_raw, skel_offset = sections[b"SKEL"]
-    try:
-        text = skel_raw.decode()
-    except UnicodeDecodeError:
-        raise JmocFormatError(path, skel_offset, "skeleton section is not text") from None
-    skeleton = parse_skeleton_text(text, meta["format"], meta["cm_per_unit"], path, skel_offset)
+    skeleton = read_skeleton(sections, meta, path)
     j = skeleton.num_joints
-    require(j <= LIMITS["joints"], path, skel_offset, "absurd joint count")
     require(rotation_steps.shape == (j,) and np.all(np.isfinite(rotation_steps)) and np.all(rotation_steps > 0)
             and math.isfinite(root_step) and root_step > 0, path, meta_offset, "bad quantization steps")
     require(all(0 < a < j for a in animated) and (with_translations or not animated), path, meta_offset,

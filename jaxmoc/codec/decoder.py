@@ -22,7 +22,7 @@ from ..kinematics import Kinematics
 from ..pga import PoseModel
 from ..pyramid import from_codes, synthesize
 from ..skeleton import Motion, Skeleton
-from .header import LIMITS, parse_skeleton_text, read_meta, require
+from .header import read_meta, read_skeleton, require
 from .layout import Layout
 from .model import ModelCodes, dequantize_model
 
@@ -98,13 +98,7 @@ def read(data: bytes, path=None) -> Stored:
 
 def _read_pga(sections: dict, meta: dict, path) -> Stored:
     meta_offset = sections[b"META"][1]
-    skel_raw, skel_offset = sections[b"SKEL"]
-    try:
-        skel_text = skel_raw.decode()
-    except UnicodeDecodeError:
-        raise JmocFormatError(path, skel_offset, "skeleton section is not text") from None
-    skeleton = parse_skeleton_text(skel_text, meta["format"], meta["cm_per_unit"], path, skel_offset)
-    require(skeleton.num_joints <= LIMITS["joints"], path, skel_offset, "absurd joint count")
+    skeleton = read_skeleton(sections, meta, path)
     frames = int(meta["frames"])
     mm, tr = meta["model"], meta["tracks"]
     chain, joints = tuple(int(c) for c in tr["chain"]), tuple(int(j) for j in mm["joints"])

@@ -13,7 +13,7 @@ from ..io.bvh import format_hierarchy, parse_hierarchy
 from ..pyramid import max_levels
 from ..skeleton import Skeleton
 
-__all__ = ["LIMITS", "MAX_COORDINATE", "check_limits", "SECTIONS", "REPRESENTATIONS", "require", "read_meta", "skeleton_text", "parse_skeleton_text"]
+__all__ = ["LIMITS", "MAX_COORDINATE", "check_limits", "SECTIONS", "REPRESENTATIONS", "require", "read_meta", "skeleton_text", "parse_skeleton_text", "read_skeleton"]
 
 #: Caps a reader checks before allocating anything.
 LIMITS = {"frames": 10_000_000, "joints": 2_000, "end_points": 500, "geodesics": 6_000, "levels": 30}
@@ -117,3 +117,15 @@ def parse_skeleton_text(text: str, source_format: str, cm_per_unit: float, path,
         return parse_hierarchy(text, None, cm_per_unit)
     except Exception as e:  # any reader error is a corrupt section here, reported at its offset
         raise JmocFormatError(path, offset, f"skeleton section is invalid: {e}") from None
+
+
+def read_skeleton(sections: dict, meta: dict, path) -> Skeleton:
+    """The skeleton of the ``SKEL`` section, within :data:`LIMITS`; errors name its offset."""
+    raw, offset = sections[b"SKEL"]
+    try:
+        text = raw.decode()
+    except UnicodeDecodeError:
+        raise JmocFormatError(path, offset, "skeleton section is not text") from None
+    skeleton = parse_skeleton_text(text, meta["format"], meta["cm_per_unit"], path, offset)
+    require(skeleton.num_joints <= LIMITS["joints"], path, offset, "absurd joint count")
+    return skeleton
