@@ -56,6 +56,7 @@ def level_sizes(length: int, levels: int) -> list[int]:
 
 
 @functools.lru_cache(maxsize=None)
+@functools.lru_cache(maxsize=512)
 def _stencil(coarse: int, odd: int) -> tuple[np.ndarray, np.ndarray]:
     """Indices ``(odd, 4)`` into the coarse samples and weights ``(odd, 4)`` predicting each odd sample.
 
@@ -79,6 +80,8 @@ def _stencil(coarse: int, odd: int) -> tuple[np.ndarray, np.ndarray]:
             idx[m, :2], w[m, :2] = [m - 1, m], [-0.5, 1.5]
         else:
             idx[m, 0], w[m, 0] = m, 1.0
+    idx.setflags(write=False)
+    w.setflags(write=False)
     return idx, w
 
 
@@ -91,19 +94,22 @@ def _exp_at(space, base, v):
 
 
 def _predict(space: str, coarse: jax.Array, odd: int) -> jax.Array:
-    """Predicted odd samples ``(odd, D)`` from ``(K, D)`` coarse samples."""
+    """Predicted odd samples ``(odd, ..., D)`` from ``(K, ..., D)`` coarse samples (the middle axes
+    are tracks coded together)."""
     xp = quat.array_namespace(coarse)
     idx, w = _stencil(coarse.shape[0], odd)
     base = coarse[: odd] if odd <= coarse.shape[0] else coarse[np.minimum(np.arange(odd), coarse.shape[0] - 1)]
-    neighbours = coarse[idx]  # (odd, 4, D)
+    neighbours = coarse[idx]  # (odd, 4, ..., D)
     tangent = _log_at(space, base[:, None], neighbours)
-    return _exp_at(space, base, xp.einsum("om,omd->od", xp.asarray(w, dtype=coarse.dtype), tangent))
+    # one track keeps its own contraction: the same arithmetic, to the bit, as files written before
+    spec = "om,omd->od" if tangent.ndim == 3 else "om,om...->o..."
+    return _exp_at(space, base, xp.einsum(spec, xp.asarray(w, dtype=coarse.dtype), tangent))
 
 
 def _interleave(coarse: jax.Array, odd: jax.Array, length: int) -> jax.Array:
     xp = quat.array_namespace(coarse, odd)
     k = odd.shape[0]
-    pairs = xp.stack([coarse[:k], odd], axis=1).reshape(2 * k, -1)
+    pairs = xp.stack([coarse[:k], odd], axis=1).reshape((2 * k,) + coarse.shape[1:])
     return xp.concatenate([pairs, coarse[k:]], axis=0)[:length]
 
 
@@ -115,7 +121,7 @@ def _quantize(x, step):
     xp = quat.array_namespace(x)
     codes = xp.round(x / step)
     if xp is np and codes.size and not (np.all(np.isfinite(codes)) and np.abs(codes).max() <= MAX_CODE):
-        raise InvalidMotionError(f"a value does not quantize at step {step:.3g} (it is not finite, or more than "
+        raise InvalidMotionError(f"a value does not quantize at step {np.min(step):.3g} (it is not finite, or more than "
                                  f"{MAX_CODE:.0e} steps): check the motion's values and the steps")
     # NumPy codes (the encoder's) are int64 so no absurd value wraps; jax.numpy keeps its int32
     return codes.astype(np.int64 if xp is np else xp.int32), codes * step
@@ -151,11 +157,13 @@ def analyze(
     coarse_step: float | None = None,
     detail_step: float | None = None,
 ):
-    """Pyramid of one track ``(N, D)``; returns ``(pyramid, codes)``.
+    """Pyramid of one track ``(N, D)``, or of tracks ``(N, B, D)`` coded together; returns
+    ``(pyramid, codes)``.
 
     Args:
         x: samples; unit quaternions ``(N, 4)`` when ``space="quaternion"`` (they are normalised and
             made sign-continuous first; a non-unit input is normalised, a zero one gives NaN).
+            With tracks on a middle axis, the steps may be ``(B, 1)`` arrays, one per track.
         levels: number of detail levels, ``0 .. max_levels(N)`` (default: all).
         drop: the finest ``drop`` levels get no details (zeros): the paper's compression.
         coarse_step: quantization step of the coarsest samples (file units; radians of the
@@ -191,7 +199,8 @@ def analyze(
         odd_true = fine[1::2]
         pred = _predict(space, current, odd_true.shape[0])
         if level < drop:
-            d = quat.array_namespace(x).zeros((odd_true.shape[0], 3 if space == "quaternion" else x.shape[1]), x.dtype)
+            d = quat.array_namespace(x).zeros(odd_true.shape[:-1] + (3 if space == "quaternion" else x.shape[-1],),
+                                              x.dtype)
             codes = None
         else:
             d = _log_at(space, pred, odd_true)

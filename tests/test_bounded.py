@@ -196,8 +196,8 @@ def corrupt_cases(data):
         "a step missing": (forged(lambda m: m["tracks"]["steps"]["rotations"].pop()), "steps"),
         "a zero step": (forged(lambda m: m["tracks"]["steps"].update(root=0.0)), "steps"),
         "no steps": (forged(lambda m: m["tracks"].pop("steps")), "malformed"),
-        "animated joint out of range": (forged(lambda m: m["tracks"].update(animated=[10**6], translations=True)),
-                                        "animated"),
+        "animated joint out of range": (forged(lambda m: m["tracks"].update(animated=[10**6], translations=True)
+                                               or m["tracks"]["steps"].update(translations=[0.1])), "animated"),
         "v1 header naming a representation": (pack([(b"META", json.dumps(meta).encode()), (b"SKEL", sections[b"SKEL"][0]),
                                                      (b"CODE", sections[b"CODE"][0])], version=1), "version-1"),
     }

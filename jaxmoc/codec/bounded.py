@@ -55,6 +55,8 @@ class BoundedSettings:
         levels: pyramid levels (default: as many as leave at least 4 coarsest samples).
         search_steps: bisection steps on the scale of all steps above the analytic ones.
         max_scale: the largest scale tried (the analytic bound sums worst cases).
+        track_factors: then, per track, each factor its step is loosened by while the bound holds
+            (one pass a factor; ``()`` skips it).
     """
 
     max_error_cm: float
@@ -62,6 +64,7 @@ class BoundedSettings:
     levels: int | None = None
     search_steps: int = 7
     max_scale: float = 32.0
+    track_factors: tuple[float, ...] = (2.0, 1.41, 1.19)
 
     def __post_init__(self):
         if not (math.isfinite(self.max_error_cm) and self.max_error_cm > 0):
@@ -138,22 +141,43 @@ def _most_animated_above(skeleton: Skeleton, animated: tuple[int, ...]) -> int:
     return int(count.max())
 
 
-def _code_tracks(motion: Motion, animated: tuple[int, ...], levels: int, position_step: float,
-                 rotation_steps: np.ndarray):
-    """Closed-loop pyramid codes of every track, and the reconstruction a decoder will make
-    (float64): ``(codes, root (T, 3), rotations (T, J, 4), translations (T, A, 3) or None)``."""
-    codes, out = [], []
-    tracks = [(motion.root_positions, "euclidean", position_step)]
-    tracks += [(motion.rotations[:, j], "quaternion", float(s)) for j, s in enumerate(rotation_steps)]
-    tracks += [(motion.joint_translations[:, j], "euclidean", position_step) for j in animated]
-    for samples, space, step in tracks:
-        pyramid, code = analyze(np.asarray(samples, np.float64), levels, space, coarse_step=step, detail_step=step)
-        codes.append(code)
-        out.append(np.asarray(synthesize(pyramid)))
-    j = motion.skeleton.num_joints
-    root, rotations = out[0], np.stack(out[1 : 1 + j], axis=1)
-    translations = np.stack(out[1 + j :], axis=1) if animated else None
-    return codes, root, rotations, translations
+class _Tracks:
+    """Every track of a motion in file order (the root position, each joint's rotation, animated
+    translations), coded one at a time so that one track's step can change without the others."""
+
+    def __init__(self, motion: Motion, animated: tuple[int, ...], levels: int):
+        self.samples = [(np.asarray(motion.root_positions, np.float64), "euclidean")]
+        self.samples += [(np.asarray(motion.rotations[:, j], np.float64), "quaternion")
+                         for j in range(motion.skeleton.num_joints)]
+        self.samples += [(np.asarray(motion.joint_translations[:, a], np.float64), "euclidean") for a in animated]
+        self.joints, self.animated, self.levels = motion.skeleton.num_joints, animated, levels
+
+    def code(self, i: int, step: float):
+        """``(codes, reconstruction)`` of track ``i`` at ``step`` (closed loop, float64)."""
+        samples, space = self.samples[i]
+        pyramid, codes = analyze(samples, self.levels, space, coarse_step=step, detail_step=step)
+        return codes, np.asarray(synthesize(pyramid))
+
+    def code_all(self, steps: np.ndarray):
+        """``[(codes, reconstruction)]`` of every track at ``steps`` (one per track), the rotations
+        and the translations each analysed as one batch."""
+        j, a = self.joints, len(self.animated)
+        coded = [self.code(0, steps[0])]
+        for first, count, space in ((1, j, "quaternion"), (1 + j, a, "euclidean")):
+            if not count:
+                continue
+            samples = np.stack([self.samples[i][0] for i in range(first, first + count)], axis=1)  # (N, B, D)
+            step = np.asarray(steps[first : first + count], np.float64)[:, None]
+            pyramid, (coarse, details) = analyze(samples, self.levels, space, coarse_step=step, detail_step=step)
+            recon = np.asarray(synthesize(pyramid))
+            coded += [((coarse[:, b], tuple(d[:, b] for d in details)), recon[:, b]) for b in range(count)]
+        return coded
+
+    def split(self, reconstructions):
+        """``(root (T, 3), rotations (T, J, 4), translations (T, A, 3) or None)``."""
+        j = self.joints
+        translations = np.stack(reconstructions[1 + j :], axis=1) if self.animated else None
+        return reconstructions[0], np.stack(reconstructions[1 : 1 + j], axis=1), translations
 
 
 def _decoded_motion(skeleton: Skeleton, frame_time: float, has_translations: bool, animated, root, rotations,
@@ -227,42 +251,63 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
     translations = motion.joint_translations
     position_step, rotation_steps = analytic_steps(skeleton, bound / s.cm_per_unit, settings.position_share,
                                                    split.animated, translations)
+    analytic = np.concatenate([[position_step], rotation_steps, [position_step] * len(split.animated)])
+    tracks = _Tracks(motion, split.animated, levels)
     trials = []
 
-    def trial(scale):
-        codes, root, rot, tr = _code_tracks(motion, split.animated, levels, position_step * scale,
-                                            rotation_steps * scale)
-        decoded = _decoded_motion(skeleton, motion.frame_time, translations is not None, split.animated, root, rot, tr)
-        error = max_error_cm(reference, decoded)
-        trials.append((scale, error))
-        return codes, error
+    def error_of(reconstructions):
+        root, rotations, moved = tracks.split(reconstructions)
+        decoded = _decoded_motion(skeleton, motion.frame_time, translations is not None, split.animated, root,
+                                  rotations, moved)
+        return max_error_cm(reference, decoded)
 
-    best_scale, (best_codes, best_error) = 1.0, trial(1.0)
-    while best_error > bound:  # float error past the analytic bound: tighten until it holds
-        best_scale *= 0.5 * bound / best_error
-        best_codes, best_error = trial(best_scale)
-    low, high = math.log(best_scale), math.log(best_scale * settings.max_scale)
+    def trial(steps):
+        coded = tracks.code_all(steps)
+        error = error_of([r for _, r in coded])
+        trials.append((float(steps[0] / analytic[0]), error))
+        return coded, error
+
+    # 1. one scale on the analytic steps: the largest that keeps the bound (a bisection on decodes)
+    scale = 1.0
+    coded, error = trial(analytic)
+    while error > bound:  # float error past the analytic bound: tighten until it holds
+        scale *= 0.5 * bound / error
+        coded, error = trial(analytic * scale)
+    low, high = math.log(scale), math.log(scale * settings.max_scale)
     for _ in range(settings.search_steps):
         mid = 0.5 * (low + high)
-        codes, error = trial(math.exp(mid))
-        if error <= bound:
-            low, best_scale, best_codes, best_error = mid, math.exp(mid), codes, error
+        candidate, e = trial(analytic * math.exp(mid))
+        if e <= bound:
+            low, scale, coded, error = mid, math.exp(mid), candidate, e
         else:
             high = mid
+    steps = analytic * scale
+    # 2. per track: loosen each step by a factor while the bound still holds (coarse factors first)
+    for factor in settings.track_factors:
+        for i in range(len(steps)):
+            candidate = tracks.code(i, steps[i] * factor)
+            reconstructions = [r for _, r in coded]
+            reconstructions[i] = candidate[1]
+            e = error_of(reconstructions)
+            trials.append((float(steps[i] * factor / analytic[i]), e))
+            if e <= bound:
+                steps[i] *= factor
+                coded[i], error = candidate, e
+    # 3. the file, checked with the decoder itself (float32): the promise is on its output
     while True:
-        data = _pack(motion, skeleton, split.animated, levels, position_step * best_scale,
-                     rotation_steps * best_scale, best_codes, bound, best_error)
-        decoded = decode_bounded(data)  # the decoder itself, float32: the promise is on its output
-        measured = max_error_cm(reference, decoded)
+        data = _pack(motion, skeleton, split.animated, levels, steps, [c for c, _ in coded], bound, error)
+        measured = max_error_cm(reference, decode_bounded(data))
         if measured <= bound:
             break
-        best_scale *= 0.97
-        best_codes, best_error = trial(best_scale)
-    return BoundedEncoded(data, settings, measured, best_scale, trials, time.perf_counter() - start)
+        steps *= 0.97
+        coded, error = trial(steps)
+    return BoundedEncoded(data, settings, measured, scale, trials, time.perf_counter() - start)
 
 
-def _pack(motion: Motion, skeleton: Skeleton, animated, levels: int, position_step: float, rotation_steps,
-          codes, bound_cm: float, measured_cm: float) -> bytes:
+def _pack(motion: Motion, skeleton: Skeleton, animated, levels: int, steps: np.ndarray, codes, bound_cm: float,
+          measured_cm: float) -> bytes:
+    """The file: per-track steps (root, each joint's rotation, each animated translation) in the header."""
+    j = skeleton.num_joints
     layout = Layout.bounded(motion.num_frames, levels, skeleton.num_joints, len(animated))
     flat = layout.flatten(np.zeros(0, np.int64), np.zeros(0, np.int64), codes)
     meta = {
@@ -273,8 +318,8 @@ def _pack(motion: Motion, skeleton: Skeleton, animated, levels: int, position_st
         "format": skeleton.source_format,
         "bound_cm": bound_cm,
         "encoder_max_error_cm": measured_cm,
-        "tracks": {"levels": levels, "steps": {"root": float(position_step),
-                                               "rotations": [float(x) for x in rotation_steps]},
+        "tracks": {"levels": levels, "steps": {"root": float(steps[0]), "rotations": [float(x) for x in steps[1 : 1 + j]],
+                                               "translations": [float(x) for x in steps[1 + j :]]},
                    "animated": list(animated), "translations": motion.joint_translations is not None},
     }
     sections = [(b"META", json.dumps(meta, separators=(",", ":")).encode()),
@@ -306,7 +351,9 @@ def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
     try:
         frames, tracks = int(meta["frames"]), meta["tracks"]
         levels, animated = int(tracks["levels"]), tuple(int(a) for a in tracks["animated"])
-        root_step, rotation_steps = float(tracks["steps"]["root"]), np.asarray(tracks["steps"]["rotations"], np.float64)
+        root_step = float(tracks["steps"]["root"])
+        rotation_steps = np.asarray(tracks["steps"]["rotations"], np.float64)
+        translation_steps = np.asarray(tracks["steps"]["translations"], np.float64)
         with_translations = bool(tracks["translations"])
     except (ValueError, KeyError, TypeError) as e:
         raise JmocFormatError(path, meta_offset, f"header is malformed ({e.__class__.__name__}: {e})") from None
@@ -314,8 +361,9 @@ def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
     require(0 <= levels <= min(LIMITS["levels"], max_levels(frames)), path, meta_offset, "bad pyramid levels")
     skeleton = read_skeleton(sections, meta, path)
     j = skeleton.num_joints
-    require(rotation_steps.shape == (j,) and np.all(np.isfinite(rotation_steps)) and np.all(rotation_steps > 0)
-            and math.isfinite(root_step) and root_step > 0, path, meta_offset, "bad quantization steps")
+    every = np.concatenate([[root_step], rotation_steps.reshape(-1), translation_steps.reshape(-1)])
+    require(rotation_steps.shape == (j,) and translation_steps.shape == (len(animated),)
+            and np.all(np.isfinite(every)) and np.all(every > 0), path, meta_offset, "bad quantization steps")
     require(all(0 < a < j for a in animated) and (with_translations or not animated), path, meta_offset,
             "animated joint out of range")
     layout = Layout.bounded(frames, levels, j, len(animated))
@@ -324,7 +372,7 @@ def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
     require(expected <= len(code_raw), path, code_offset,
             f"code section holds fewer than the {expected} integers the header implies")
     _, _, track_codes = layout.unflatten(decode_varints(code_raw, expected, path, code_offset))
-    steps = {"root": [root_step], "rotations": rotation_steps, "translations": [root_step] * len(animated)}
+    steps = {"root": [root_step], "rotations": rotation_steps, "translations": translation_steps}
     coarse, details, start = [], [], 0
     for group in layout.groups:
         group_codes = track_codes[start : start + group.count]
