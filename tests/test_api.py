@@ -1,6 +1,7 @@
 """The top-level entry points: one dispatch between plain encoding and rate control."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -9,6 +10,7 @@ import jaxmoc
 from jaxmoc.api import encode_motion, settings_with
 from jaxmoc.bitstream import unpack
 from jaxmoc.codec import CodecSettings, encode
+from jaxmoc.errors import JaxmocError
 from jaxmoc.ik import IKOptions
 from jaxmoc.kinematics import reference_positions
 from jaxmoc.metrics import distortion
@@ -35,9 +37,8 @@ def test_settings_with_applies_overrides():
 
 
 def test_a_target_runs_rate_control_and_keeps_the_fields_given(walk):
-    import json
-
-    data = jaxmoc.compress(walk, SETTINGS, target_distortion=12.0, geodesics=12, end_joints="merged", drop_levels=2)
+    data = jaxmoc.compress(walk, SETTINGS, target_distortion=12.0, geodesics=12, end_joints="merged", drop_levels=2,
+                           representation="pga")
     meta = json.loads(unpack(data)[b"META"][0])
     assert meta["model"]["k"] == 12 and meta["tracks"]["drop"] == 2  # fixed by the caller
     decoded = jaxmoc.decompress(data)
@@ -57,3 +58,29 @@ def test_evaluate_reports_the_round_trip(walk):
     assert report["distortion"] == pytest.approx(expected, rel=1e-9)
     assert report["compile_s"] is None and report["decode_ms_per_frame"] > 0
     assert np.isfinite(report["foot_skate_cm_per_s"]) and 0 <= report["ik_converged_fraction"] <= 1
+
+
+def test_a_bound_on_every_joint_gives_an_error_bounded_file_that_keeps_it(walk):
+    data = jaxmoc.compress(walk, max_error_cm=1.0, representation="bounded")
+    assert json.loads(unpack(data)[b"META"][0])["representation"] == "bounded"
+    errors = np.sqrt(np.sum((reference_positions(jaxmoc.decompress(data)) - reference_positions(walk)) ** 2, -1))
+    assert errors.max() * walk.skeleton.cm_per_unit <= 1.0
+
+
+def test_auto_keeps_the_smaller_representation_that_meets_the_targets(walk):
+    # a distortion target alone: both representations can meet it, and the smaller file wins
+    chosen = encode_motion(walk, SETTINGS, target_distortion=12.0, fixed={"geodesics", "end_joints", "ik"})
+    bounded = encode_motion(walk, SETTINGS, target_distortion=12.0, representation="bounded")
+    pga = encode_motion(walk, SETTINGS, target_distortion=12.0, fixed={"geodesics", "end_joints", "ik"},
+                        representation="pga")
+    assert len(chosen.data) == min(len(bounded.data), len(pga.data))
+    assert chosen.representation == ("bounded" if len(bounded.data) < len(pga.data) else "pga")
+    d = distortion(reference_positions(walk), reference_positions(jaxmoc.decompress(bounded.data)))
+    assert d <= 12.0
+
+
+def test_an_unknown_representation_or_a_bounded_file_without_a_bound_is_refused(walk):
+    with pytest.raises(JaxmocError, match="representation"):
+        encode_motion(walk, SETTINGS, target_distortion=5.0, representation="wavelet")
+    with pytest.raises(JaxmocError, match="needs a bound"):
+        encode_motion(walk, SETTINGS, representation="bounded")

@@ -95,3 +95,22 @@ def test_edit_offset_root(compressed):
     np.testing.assert_allclose(shift, [0, 0, 50], atol=2.0)
     r = run("edit", jmoc, out, "--offset-root", 0, 0, 50)
     assert r.returncode == 2 and "--force" in r.stderr
+
+
+def test_an_error_bounded_file_from_the_command_line(tmp_path):
+    out = tmp_path / "walk.jmoc"
+    r = run("compress", jaxmoc.sample_path("walk"), out, "--max-error-cm", 2, "--representation", "bounded")
+    assert r.returncode == 0, r.stderr
+    assert "error-bounded" in r.stdout and "within 2 cm" in r.stdout
+    info = run("info", out)
+    assert info.returncode == 0 and "format version 2" in info.stdout and "within 2 cm" in info.stdout
+    r = run("decompress", out, tmp_path / "walk.bvh")
+    assert r.returncode == 0, r.stderr
+    from jaxmoc.kinematics import reference_positions
+
+    original = jaxmoc.load(jaxmoc.sample_path("walk"))
+    decoded = jaxmoc.load(tmp_path / "walk.bvh")
+    errors = np.sqrt(np.sum((reference_positions(decoded) - reference_positions(original)) ** 2, -1))
+    # the BVH text holds angles to its printed precision: the promise is on the decoded motion, and
+    # the written file stays within a hair of it
+    assert errors.max() * original.skeleton.cm_per_unit <= 2.0 + 1e-3
