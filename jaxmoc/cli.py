@@ -176,7 +176,7 @@ def _decompress(args) -> int:
     data = path.read_bytes()
     _require_asf(read_sections(data, path)[1], path, out)
     _progress(f"decoding {path} (the first run compiles the decoder)")
-    decoded = decode(data, path)
+    decoded = decode(data, path, frames=tuple(args.frames) if args.frames else None)
     written = save(decoded.motion, out, force=args.force, inputs=(path,))
     print(f"{path} -> {', '.join(map(str, written))}: {decoded.motion.num_frames} frames in {decoded.decode_s:.2f} s")
     return 0
@@ -348,6 +348,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("decompress", help="decode a .jmoc file to BVH (or AMC + ASF when the source was AMC)")
     p.add_argument("input")
     p.add_argument("output", help="OUT.bvh or OUT.amc")
+    p.add_argument("--frames", nargs=2, type=int, metavar=("START", "STOP"),
+                   help="decode frames START..STOP-1 only (an error-bounded file computes only what they need)")
     p.add_argument("--force", action="store_true", help="overwrite the output")
     p.set_defaults(run=_decompress)
 

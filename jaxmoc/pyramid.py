@@ -226,6 +226,46 @@ def synthesize(pyramid: Pyramid) -> jax.Array:
     return current
 
 
+def window_ranges(length: int, levels: int, start: int, stop: int) -> list[tuple[int, int]]:
+    """Per level, finest (0) to coarsest, the sample range ``[lo, hi)`` that frames
+    ``[start, stop)`` of the finest level need: each level's odd samples are predicted from at
+    most the coarse samples ``m - 1 .. m + 2``, its even samples are coarse samples."""
+    if not 0 <= start < stop <= length:
+        raise ValueError(f"frames [{start}, {stop}) are not inside 0..{length}")
+    sizes = level_sizes(length, levels)
+    ranges = [(start, stop)]
+    for level in range(1, levels + 1):
+        lo, hi = ranges[-1]
+        ranges.append((max(0, lo // 2 - 1), min(sizes[level], (hi + 1) // 2 + 2)))
+    return ranges
+
+
+def synthesize_window(pyramid: Pyramid, start: int, stop: int) -> jax.Array:
+    """Samples ``[start, stop)`` of :func:`synthesize`'s track, computing only the samples of each
+    level that they need (the same arithmetic per sample, so the same values)."""
+    xp = quat.array_namespace(pyramid.coarse, *pyramid.details)
+    sizes = level_sizes(pyramid.length, pyramid.levels)
+    ranges = window_ranges(pyramid.length, pyramid.levels, start, stop)
+    lo, hi = ranges[-1]
+    current = pyramid.coarse[lo:hi]
+    for i, d in enumerate(pyramid.details):
+        level = pyramid.levels - 1 - i
+        (flo, fhi), (clo, chi) = ranges[level], ranges[level + 1]
+        fine = np.arange(flo, fhi)
+        even, odd = fine[fine % 2 == 0] // 2, fine[fine % 2 == 1] // 2
+        idx, w = _stencil(sizes[level + 1], d.shape[0])
+        base_index = np.minimum(odd, sizes[level + 1] - 1) - clo
+        neighbours = np.clip(idx[odd] - clo, 0, chi - clo - 1)  # zero-weight entries may fall outside
+        base = current[base_index]
+        tangent = _log_at(pyramid.space, base[:, None], current[neighbours])
+        spec = "om,omd->od" if tangent.ndim == 3 else "om,om...->o..."
+        pred = _exp_at(pyramid.space, base, xp.einsum(spec, xp.asarray(w[odd], dtype=current.dtype), tangent))
+        values = xp.concatenate([current[even - clo], _exp_at(pyramid.space, pred, d[odd])], axis=0)
+        order = np.argsort(np.concatenate([np.flatnonzero(fine % 2 == 0), np.flatnonzero(fine % 2 == 1)]))
+        current = values[order]
+    return current
+
+
 def drop_finest(pyramid: Pyramid, count: int) -> Pyramid:
     """The pyramid with the details of its finest ``count`` levels set to zero."""
     keep = pyramid.levels - count

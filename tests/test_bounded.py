@@ -220,3 +220,31 @@ def test_corrupt_version_2_files_are_refused_in_one_line(encoded, case):
 def test_a_bound_that_is_not_a_positive_number_is_refused(bound):
     with pytest.raises(InvalidMotionError, match="positive"):
         BoundedSettings(bound)
+
+
+@pytest.mark.parametrize("frames", [(0, 1), (100, 140), (1200, 1247), (0, 1247)])
+def test_a_frame_window_decodes_those_frames_as_the_whole_clip_does(encoded, frames):
+    m, ref, enc = encoded["walk", 1.0]
+    window = jaxmoc.decompress(enc.data, frames=frames)
+    assert window.num_frames == frames[1] - frames[0]
+    a = reference_positions(window)
+    b = reference_positions(jaxmoc.decompress(enc.data))[frames[0] : frames[1]]
+    assert np.abs(a - b).max() * m.skeleton.cm_per_unit < 1e-4  # float32: another fusion order
+    assert worst_error_cm(ref[frames[0] : frames[1]], a, m.skeleton.cm_per_unit) <= 1.0
+
+
+def test_the_window_computes_only_the_samples_it_needs():
+    from jaxmoc.pyramid import level_sizes, window_ranges
+
+    ranges = window_ranges(1247, 9, 600, 610)
+    sizes = level_sizes(1247, 9)
+    assert ranges[0] == (600, 610)
+    assert all(hi - lo <= 10 // 2**level + 4 for level, (lo, hi) in enumerate(ranges[1:], start=1))
+    assert all(0 <= lo < hi <= n for (lo, hi), n in zip(ranges, sizes))
+
+
+@pytest.mark.parametrize("frames", [(5, 5), (-1, 3), (0, 10**6), ("a", 3)])
+def test_a_window_outside_the_clip_is_refused(encoded, frames):
+    _, _, enc = encoded["walk", 1.0]
+    with pytest.raises(InvalidMotionError, match="frames"):
+        jaxmoc.decompress(enc.data, frames=frames)

@@ -225,3 +225,13 @@ def test_the_papers_product_form_goes_through_the_codec(walk_file):
     d_sum = distortion(a, jaxmoc.global_positions(decode(enc.data).motion))
     # the two forms agree to first order in t: the decodes are close, and neither is broken
     assert 0.5 * d_sum < d_product < 2.0 * d_sum, (d_product, d_sum)
+
+
+def test_a_frame_window_of_a_pga_file_solves_those_frames(walk_file):
+    m, enc = walk_file
+    full = jaxmoc.global_positions(decode(enc.data).motion)
+    window = decode(enc.data, frames=(0, 256)).motion  # 256 frames: the module's compiled solve
+    assert window.num_frames == 256
+    # the same trajectories and IK; coarse to fine from the window's start, within the IK's tolerance
+    gap = np.linalg.norm(np.asarray(jaxmoc.global_positions(window)) - np.asarray(full)[:256], axis=-1)
+    assert np.median(gap) * m.skeleton.cm_per_unit < 0.5

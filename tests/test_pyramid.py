@@ -216,3 +216,19 @@ def test_quantized_euclidean_error_is_at_most_half_a_step_per_component(nl, dim,
         np.testing.assert_array_equal(d, c * step)
     # closed loop: every sample's error is its own rounding, never piled up across levels
     assert float(np.max(np.abs(synthesize(p) - x))) <= step / 2 + 1e-9
+
+
+@settings(deadline=None, max_examples=60, derandomize=True)
+@given(n=st.integers(1, 300), data=st.data())
+def test_a_window_is_the_whole_tracks_samples_exactly(n, data):
+    from jaxmoc.pyramid import synthesize_window
+
+    levels = data.draw(st.integers(0, max_levels(n)))
+    start = data.draw(st.integers(0, n - 1))
+    stop = data.draw(st.integers(start + 1, n))
+    space = data.draw(st.sampled_from(["euclidean", "quaternion"]))
+    rng = np.random.default_rng(n * 1000 + start)
+    x = rng.normal(size=(n, 3)) if space == "euclidean" else quat.normalize(rng.normal(size=(n, 4)))
+    pyramid, _ = analyze(x, levels, space, coarse_step=0.01, detail_step=0.01)
+    np.testing.assert_array_equal(np.asarray(synthesize_window(pyramid, start, stop)),
+                                  np.asarray(synthesize(pyramid))[start:stop])

@@ -180,6 +180,18 @@ class _Tracks:
         return reconstructions[0], np.stack(reconstructions[1 : 1 + j], axis=1), translations
 
 
+def check_frames(frames, length: int) -> tuple[int, int]:
+    """``(a, b)`` as ints inside ``0 <= a < b <= length``, or a one-line error saying what is."""
+    try:
+        a, b = (int(f) for f in frames)
+    except (TypeError, ValueError):
+        raise InvalidMotionError(f"frames must be two whole numbers (start, stop), got {frames!r}") from None
+    if not 0 <= a < b <= length:
+        raise InvalidMotionError(f"frames [{a}, {b}) are not inside the clip's 0..{length}",
+                                 cli=f"--frames {a} {b}: not inside the clip's 0..{length}")
+    return a, b
+
+
 def _decoded_motion(skeleton: Skeleton, frame_time: float, has_translations: bool, animated, root, rotations,
                     translations) -> Motion:
     """A Motion from decoded tracks, reduced to the channels (or dofs) the source format holds."""
@@ -384,18 +396,23 @@ def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
     return BoundedStored(skeleton, float(meta["frame_time"]), meta, layout, tuple(coarse), tuple(details))
 
 
-def decode_bounded(data: bytes, path=None) -> Motion:
-    """Error-bounded ``.jmoc`` bytes to a :class:`Motion` (pure-JAX synthesis, no IK)."""
+def decode_bounded(data: bytes, path=None, frames: tuple[int, int] | None = None) -> Motion:
+    """Error-bounded ``.jmoc`` bytes to a :class:`Motion` (pure-JAX synthesis, no IK); ``frames``
+    ``(a, b)`` decodes only frames ``a .. b-1``."""
     from .decoder import read_sections
 
     sections, meta = read_sections(data, path)
-    return motion_of(read_bounded(sections, meta, path))
+    return motion_of(read_bounded(sections, meta, path), frames)
 
 
-def motion_of(stored: BoundedStored) -> Motion:
-    """Synthesize the tracks and assemble the motion in the source's channel layout."""
+def motion_of(stored: BoundedStored, frames: tuple[int, int] | None = None) -> Motion:
+    """Synthesize the tracks (or frames ``[a, b)`` of them) and assemble the motion in the source's
+    channel layout."""
     layout = stored.layout
-    groups = synthesize_groups(stored.coarse, stored.details, layout.frames, tuple(g.space for g in layout.groups))
+    if frames is not None:
+        frames = check_frames(frames, layout.frames)
+    groups = synthesize_groups(stored.coarse, stored.details, layout.frames, tuple(g.space for g in layout.groups),
+                               frames)
     decoded = {g.name: np.asarray(x, np.float64) for g, x in zip(layout.groups, groups)}
     animated = tuple(stored.meta["tracks"]["animated"])
     root = decoded["root"][0]

@@ -54,6 +54,15 @@ class Stored:
     edited: np.ndarray | None = None  # (T, E) bool: targets an edit changed (see jaxmoc.editing)
     original_targets: np.ndarray | None = None  # the targets as read, kept by the first edit
 
+    def window(self, start: int, stop: int) -> "Stored":
+        """Frames ``start .. stop-1`` of the stored trajectories (unedited)."""
+        cut = slice(start, stop)
+        return dataclasses.replace(
+            self, root_positions=self.root_positions[cut], chain_rotations=self.chain_rotations[cut],
+            targets=self.targets[cut], translations=None if self.translations is None else self.translations[cut],
+            edited=None if self.edited is None else self.edited[cut],
+            original_targets=None if self.original_targets is None else self.original_targets[cut])
+
     def fk_translations(self) -> np.ndarray | None:
         """``(T, J, 3)`` local translations for FK (the root's entry is its position), or None."""
         if self.translations is None:
@@ -180,24 +189,34 @@ def reconstruct(stored: Stored, ik_options: IKOptions | None = None, t0=None) ->
     return motion, IKResult(result.t[:, :k], result.rotations, result.status, result.residual, result.steps)
 
 
-def decode(data: bytes, path=None, ik_options: IKOptions | None = None) -> Decoded:
+def decode(data: bytes, path=None, ik_options: IKOptions | None = None, frames: tuple[int, int] | None = None) -> Decoded:
     """Decode ``.jmoc`` bytes to a :class:`Decoded` (motion, IK status, decoded trajectories;
-    for an error-bounded file, the motion alone: ``ik`` and ``targets`` are None)."""
+    for an error-bounded file, the motion alone: ``ik`` and ``targets`` are None).
+
+    ``frames`` ``(a, b)`` decodes frames ``a .. b-1`` only: an error-bounded file synthesizes only
+    the pyramid samples they need; a PGA/IK file rebuilds its trajectories and solves the IK on
+    those frames alone (coarse to fine from ``a``, so a frame can differ from the whole clip's
+    decode by the IK's tolerance).
+    """
+    from .bounded import check_frames, motion_of, read_bounded
+
     start = time.perf_counter()
     sections, meta = read_sections(data, path)
+    if frames is not None:
+        frames = check_frames(frames, int(meta["frames"]))
     if meta["representation"] == "bounded":
-        from .bounded import motion_of, read_bounded
-
-        motion = motion_of(read_bounded(sections, meta, path))
+        motion = motion_of(read_bounded(sections, meta, path), frames)
         return Decoded(motion, None, (), None, time.perf_counter() - start, meta)
     stored = read(data, path)
+    if frames is not None:
+        stored = stored.window(*frames)
     motion, result = reconstruct(stored, ik_options)
     return Decoded(motion, result, stored.end_points, stored.targets, time.perf_counter() - start, stored.meta)
 
 
-def decompress(data: bytes, path=None) -> Motion:
-    """``.jmoc`` bytes to a :class:`Motion`."""
-    return decode(data, path).motion
+def decompress(data: bytes, path=None, frames: tuple[int, int] | None = None) -> Motion:
+    """``.jmoc`` bytes to a :class:`Motion` (or frames ``a .. b-1`` of it, see :func:`decode`)."""
+    return decode(data, path, frames=frames).motion
 
 
 def describe(data: bytes, path=None) -> str:
