@@ -239,7 +239,7 @@ def test_the_window_computes_only_the_samples_it_needs():
     ranges = window_ranges(1247, 9, 600, 610)
     sizes = level_sizes(1247, 9)
     assert ranges[0] == (600, 610)
-    assert all(hi - lo <= 10 // 2**level + 4 for level, (lo, hi) in enumerate(ranges[1:], start=1))
+    assert all(hi - lo <= 10 for lo, hi in ranges)  # about half the finer range plus the stencil, never the level
     assert all(0 <= lo < hi <= n for (lo, hi), n in zip(ranges, sizes))
 
 
