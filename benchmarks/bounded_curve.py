@@ -83,12 +83,18 @@ def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--clips", default=",".join(ACL))
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bounded_curve.json"))
+    parser.add_argument("--report-only", action="store_true", help="rewrite the table and plot from the JSON")
     args = parser.parse_args()
+    out = Path(args.out)
+    if args.report_only:
+        results = json.loads(out.read_text())
+        write_markdown(results, out.with_suffix(".md"))
+        write_plot(results, out.with_suffix(".png"))
+        return
     import jaxmoc
     from jaxmoc.kinematics import reference_positions
 
     jaxmoc.enable_compilation_cache()
-    out = Path(args.out)
     results = json.loads(out.read_text()) if out.exists() else {}
     for name in args.clips.split(","):
         relative, acl = ACL[name]
@@ -151,7 +157,9 @@ def write_plot(results, path):
     ax.set_yscale("log")
     ax.set_xlabel("max error over every joint and End Site, every frame (cm)")
     ax.set_ylabel("compression ratio (coded tracks, float32 channels)")
-    ax.set_title("Error-bounded coding against ACL (crosses: ACL; the paper: 182 at d 5.1, no bound)")
+    ax.axhline(182, color="k", linestyle=":", linewidth=1)
+    ax.text(0.011, 190, "the paper: 1:182 at d = 5.1 (whole file, no bound on any joint)", fontsize=7)
+    ax.set_title("Error-bounded coding against ACL (crosses: ACL v2.1.0)")
     ax.legend(fontsize=7, ncol=2)
     ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
