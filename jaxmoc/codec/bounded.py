@@ -31,7 +31,7 @@ import numpy as np
 from .. import quaternions as quat
 from ..bitstream import decode_varints, encode_varints, pack
 from ..errors import InvalidMotionError, JmocFormatError
-from ..kinematics import reference_positions
+from ..kinematics import Kinematics, reference_positions
 from ..pyramid import analyze, max_levels, synthesize
 from ..skeleton import Motion, Skeleton
 from .header import LIMITS, check_limits, read_skeleton, require, skeleton_text
@@ -145,18 +145,23 @@ class _Tracks:
     """Every track of a motion in file order (the root position, each joint's rotation, animated
     translations), coded one at a time so that one track's step can change without the others."""
 
-    def __init__(self, motion: Motion, animated: tuple[int, ...], levels: int):
+    def __init__(self, motion: Motion, skeleton: Skeleton, animated: tuple[int, ...], levels: int):
         self.samples = [(np.asarray(motion.root_positions, np.float64), "euclidean")]
         self.samples += [(np.asarray(motion.rotations[:, j], np.float64), "quaternion")
                          for j in range(motion.skeleton.num_joints)]
         self.samples += [(np.asarray(motion.joint_translations[:, a], np.float64), "euclidean") for a in animated]
         self.joints, self.animated, self.levels = motion.skeleton.num_joints, animated, levels
+        self.project = _joint_projection(skeleton)
+
+    def _reconstruction(self, i: int, samples: np.ndarray) -> np.ndarray:
+        """A decoded track as the decoder returns it: a rotation reduced to its joint's channels."""
+        return self.project(i - 1, samples) if 1 <= i <= self.joints else samples
 
     def code(self, i: int, step: float):
         """``(codes, reconstruction)`` of track ``i`` at ``step`` (closed loop, float64)."""
         samples, space = self.samples[i]
         pyramid, codes = analyze(samples, self.levels, space, coarse_step=step, detail_step=step)
-        return codes, np.asarray(synthesize(pyramid))
+        return codes, self._reconstruction(i, np.asarray(synthesize(pyramid)))
 
     def code_all(self, steps: np.ndarray):
         """``[(codes, reconstruction)]`` of every track at ``steps`` (one per track), the rotations
@@ -170,7 +175,8 @@ class _Tracks:
             step = np.asarray(steps[first : first + count], np.float64)[:, None]
             pyramid, (coarse, details) = analyze(samples, self.levels, space, coarse_step=step, detail_step=step)
             recon = np.asarray(synthesize(pyramid))
-            coded += [((coarse[:, b], tuple(d[:, b] for d in details)), recon[:, b]) for b in range(count)]
+            coded += [((coarse[:, b], tuple(d[:, b] for d in details)), self._reconstruction(first + b, recon[:, b]))
+                      for b in range(count)]
         return coded
 
     def split(self, reconstructions):
@@ -178,6 +184,16 @@ class _Tracks:
         j = self.joints
         translations = np.stack(reconstructions[1 + j :], axis=1) if self.animated else None
         return reconstructions[0], np.stack(reconstructions[1 : 1 + j], axis=1), translations
+
+
+def _joint_projection(skeleton: Skeleton):
+    """``project(j, q)``: joint ``j``'s rotation track reduced to what the source format holds."""
+    from ..io.asfamc import project_bone
+    from ..io.bvh import project_joint
+
+    if skeleton.source_format == "asf" and skeleton.asf is not None:
+        return lambda j, q: project_bone(skeleton, j, q)
+    return lambda j, q: project_joint(skeleton, j, q)
 
 
 def check_frames(frames, length: int) -> tuple[int, int]:
@@ -264,14 +280,20 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
     position_step, rotation_steps = analytic_steps(skeleton, bound / s.cm_per_unit, settings.position_share,
                                                    split.animated, translations)
     analytic = np.concatenate([[position_step], rotation_steps, [position_step] * len(split.animated)])
-    tracks = _Tracks(motion, split.animated, levels)
+    tracks = _Tracks(motion, skeleton, split.animated, levels)
+    kinematics = Kinematics.from_skeleton(skeleton, np.float64)
     trials = []
 
     def error_of(reconstructions):
+        """The largest error over every point and frame, cm (float64 FK of the decoded tracks)."""
         root, rotations, moved = tracks.split(reconstructions)
-        decoded = _decoded_motion(skeleton, motion.frame_time, translations is not None, split.animated, root,
-                                  rotations, moved)
-        return max_error_cm(reference, decoded)
+        full = None
+        if translations is not None:
+            full = np.broadcast_to(skeleton.offsets, (frames, skeleton.num_joints, 3)).copy()
+            if split.animated:
+                full[:, list(split.animated)] = moved
+        positions = kinematics.positions(root, rotations, full)
+        return float(np.sqrt(np.max(np.sum((positions - reference) ** 2, axis=-1)))) * s.cm_per_unit
 
     def trial(steps):
         coded = tracks.code_all(steps)

@@ -18,7 +18,8 @@ from ..errors import MotionFormatError
 from ..skeleton import Motion, Skeleton, detect_cm_per_unit
 from .bvh import MAX_JOINT_FRAMES, MAX_JOINTS, VALUE_LIMIT, read_text, strip_bom
 
-__all__ = ["read_asf", "read_amc", "parse_asf", "parse_amc", "write_asf", "write_amc", "format_amc", "format_asf"]
+__all__ = ["read_asf", "read_amc", "parse_asf", "parse_amc", "write_asf", "write_amc", "format_amc", "format_asf",
+           "project_to_dofs", "project_bone"]
 
 _DOF_CHANNEL = {"rx": "Xrotation", "ry": "Yrotation", "rz": "Zrotation",
                 "tx": "Xposition", "ty": "Yposition", "tz": "Zposition"}
@@ -454,17 +455,22 @@ def project_to_dofs(motion: Motion) -> Motion:
     skel = motion.skeleton
     if skel.asf is None:
         return motion
-    axis_q = skel.asf["axis_quaternions"]
     rotations = motion.rotations.copy()
-    for j, d in enumerate(skel.asf["dofs"]):
-        rot = [x[1] for x in d if x[0] == "r"]
-        if len(rot) == 3 and j != 0:
-            continue
-        c = np.broadcast_to(axis_q[j], rotations[:, j].shape)
-        if rot:
-            m = quat.multiply(quat.multiply(quat.conjugate(c), rotations[:, j]), c)
-            m = _acclaim_rotation(_acclaim_angles(m, "".join(rot)), "".join(rot))
-        else:
-            m = np.tile([1.0, 0.0, 0.0, 0.0], (motion.num_frames, 1))
-        rotations[:, j] = quat.multiply(quat.multiply(c, m), quat.conjugate(c))
+    for j in range(skel.num_joints):
+        rotations[:, j] = project_bone(skel, j, rotations[:, j])
     return motion.replace(rotations=quat.make_continuous(rotations, axis=0))
+
+
+def project_bone(skeleton: Skeleton, j: int, q: np.ndarray) -> np.ndarray:
+    """One bone's rotation track ``(T, 4)`` reduced to its ASF dofs (unchanged for an inner bone
+    with three rotation dofs)."""
+    rot = [x[1] for x in skeleton.asf["dofs"][j] if x[0] == "r"]
+    if len(rot) == 3 and j != 0:
+        return q
+    c = np.broadcast_to(skeleton.asf["axis_quaternions"][j], q.shape)
+    if rot:
+        m = quat.multiply(quat.multiply(quat.conjugate(c), q), c)
+        m = _acclaim_rotation(_acclaim_angles(m, "".join(rot)), "".join(rot))
+    else:
+        m = np.tile([1.0, 0.0, 0.0, 0.0], (q.shape[0], 1))
+    return quat.multiply(quat.multiply(c, m), quat.conjugate(c))

@@ -20,7 +20,7 @@ from ..skeleton import POSITION_CHANNELS, ROTATION_CHANNELS, Motion, Skeleton, d
 
 __all__ = [
     "read_bvh", "write_bvh", "parse_bvh", "format_bvh", "parse_hierarchy", "format_hierarchy", "channel_values",
-    "motion_from_channels", "format_number",
+    "motion_from_channels", "project_to_channels", "project_joint", "format_number",
 ]
 
 KNOWN_CHANNELS = POSITION_CHANNELS + ROTATION_CHANNELS
@@ -462,11 +462,18 @@ def project_to_channels(motion: Motion) -> Motion:
         return motion
     rotations = motion.rotations.copy()
     for j in partial:
-        axes = "".join(c[0] for c in skel.channels[j] if c in ROTATION_CHANNELS)
-        q = np.tile([1.0, 0.0, 0.0, 0.0], (motion.num_frames, 1))
-        if axes:
-            angles = quat.euler_track(rotations[:, j], axes)
-            for i, a in enumerate(axes):
-                q = quat.multiply(q, quat.axis_rotation("XYZ".index(a), angles[:, i]))
-        rotations[:, j] = q
+        rotations[:, j] = project_joint(skel, j, rotations[:, j])
     return motion.replace(rotations=quat.make_continuous(rotations, axis=0))
+
+
+def project_joint(skeleton: Skeleton, j: int, q: np.ndarray) -> np.ndarray:
+    """One joint's rotation track ``(T, 4)`` reduced to its rotation channels (unchanged with three)."""
+    axes = "".join(c[0] for c in skeleton.channels[j] if c in ROTATION_CHANNELS)
+    if len(axes) == 3:
+        return q
+    out = np.tile([1.0, 0.0, 0.0, 0.0], (q.shape[0], 1))
+    if axes:
+        angles = quat.euler_track(q, axes)
+        for i, a in enumerate(axes):
+            out = quat.multiply(out, quat.axis_rotation("XYZ".index(a), angles[:, i]))
+    return out
