@@ -54,31 +54,48 @@ def encode_motion(motion: Motion, settings: CodecSettings | None = None, *, fixe
             raise JaxmocError("an error-bounded file needs a bound: give max_error_cm",
                               cli="an error-bounded file needs a bound: give --max-error-cm CM")
         return encode(motion, settings)
-    candidates = []
+    candidates, refusals = [], []
     if representation in ("auto", "bounded"):
-        candidates.append(choose_bound(motion, **targets).encoded)
+        try:
+            candidates.append(choose_bound(motion, **targets).encoded)
+        except JaxmocError as e:
+            if representation == "bounded":
+                raise
+            refusals.append(e)
     if representation == "pga" or (representation == "auto" and _pga_can_meet(motion, settings, max_error_cm)):
         try:
-            candidates.append(choose_settings(motion, target_distortion, max_end_joint_error_cm, settings,
-                                              fixed=set(fixed), max_error_cm=max_error_cm).encoded)
-        except JaxmocError:
+            pga = choose_settings(motion, target_distortion, max_end_joint_error_cm, settings, fixed=set(fixed),
+                                  max_error_cm=max_error_cm).encoded
+            if max_error_cm is None or _keeps_bound(motion, pga.data, max_error_cm):
+                candidates.append(pga)
+        except JaxmocError as e:
             if representation == "pga":
                 raise
+            refusals.append(e)
+    if not candidates:
+        raise refusals[0]
     return min(candidates, key=lambda e: len(e.data))
+
+
+def _keeps_bound(motion: Motion, data: bytes, max_error_cm: float) -> bool:
+    """Whether the file's decode keeps every point within the bound, measured as for error-bounded
+    files (float64 FK, the decode tolerance kept in reserve)."""
+    from .codec.bounded import DECODE_TOLERANCE_CM
+    from .kinematics import reference_positions
+    from .metrics import position_errors
+
+    error = position_errors(reference_positions(motion), reference_positions(decode(data).motion),
+                            motion.skeleton.cm_per_unit)
+    return error["max_cm"] <= max_error_cm - DECODE_TOLERANCE_CM
 
 
 def _pga_can_meet(motion: Motion, settings: CodecSettings, max_error_cm: float | None) -> bool:
     """Whether one PGA/IK decode at fine settings keeps every point within ``max_error_cm``."""
     if max_error_cm is None:
         return True
-    from .kinematics import reference_positions
-    from .metrics import position_errors
-
     probe = dataclasses.replace(settings, end_joints="dense", position_step_cm=0.2, root_step_cm=0.2,
                                 rotation_step_deg=0.2, drop_levels=0)
-    decoded = decode(encode(motion, probe).data).motion
-    error = position_errors(reference_positions(motion), reference_positions(decoded), motion.skeleton.cm_per_unit)
-    return error["max_cm"] <= max_error_cm
+    return _keeps_bound(motion, encode(motion, probe).data, max_error_cm)
 
 
 def compress(motion: Motion, settings: CodecSettings | None = None, *, target_distortion: float | None = None,

@@ -55,8 +55,7 @@ def level_sizes(length: int, levels: int) -> list[int]:
     return sizes
 
 
-@functools.lru_cache(maxsize=None)
-@functools.lru_cache(maxsize=512)
+@functools.lru_cache(maxsize=1024)
 def _stencil(coarse: int, odd: int) -> tuple[np.ndarray, np.ndarray]:
     """Indices ``(odd, 4)`` into the coarse samples and weights ``(odd, 4)`` predicting each odd sample.
 
@@ -96,11 +95,16 @@ def _exp_at(space, base, v):
 def _predict(space: str, coarse: jax.Array, odd: int) -> jax.Array:
     """Predicted odd samples ``(odd, ..., D)`` from ``(K, ..., D)`` coarse samples (the middle axes
     are tracks coded together)."""
-    xp = quat.array_namespace(coarse)
     idx, w = _stencil(coarse.shape[0], odd)
-    base = coarse[: odd] if odd <= coarse.shape[0] else coarse[np.minimum(np.arange(odd), coarse.shape[0] - 1)]
-    neighbours = coarse[idx]  # (odd, 4, ..., D)
-    tangent = _log_at(space, base[:, None], neighbours)
+    return _predict_rows(space, coarse, idx, w, np.minimum(np.arange(odd), coarse.shape[0] - 1))
+
+
+def _predict_rows(space: str, coarse: jax.Array, idx: np.ndarray, w: np.ndarray, base_index: np.ndarray) -> jax.Array:
+    """Odd samples predicted from ``coarse`` with stencil rows ``idx``/``w`` ``(odd, 4)``, in the
+    tangent space at ``coarse[base_index]``."""
+    xp = quat.array_namespace(coarse)
+    base = coarse[base_index]
+    tangent = _log_at(space, base[:, None], coarse[idx])  # (odd, 4, ..., D)
     # one track keeps its own contraction: the same arithmetic, to the bit, as files written before
     spec = "om,omd->od" if tangent.ndim == 3 else "om,om...->o..."
     return _exp_at(space, base, xp.einsum(spec, xp.asarray(w, dtype=coarse.dtype), tangent))
@@ -254,12 +258,8 @@ def synthesize_window(pyramid: Pyramid, start: int, stop: int) -> jax.Array:
         fine = np.arange(flo, fhi)
         even, odd = fine[fine % 2 == 0] // 2, fine[fine % 2 == 1] // 2
         idx, w = _stencil(sizes[level + 1], d.shape[0])
-        base_index = np.minimum(odd, sizes[level + 1] - 1) - clo
         neighbours = np.clip(idx[odd] - clo, 0, chi - clo - 1)  # zero-weight entries may fall outside
-        base = current[base_index]
-        tangent = _log_at(pyramid.space, base[:, None], current[neighbours])
-        spec = "om,omd->od" if tangent.ndim == 3 else "om,om...->o..."
-        pred = _exp_at(pyramid.space, base, xp.einsum(spec, xp.asarray(w[odd], dtype=current.dtype), tangent))
+        pred = _predict_rows(pyramid.space, current, neighbours, w[odd], np.minimum(odd, sizes[level + 1] - 1) - clo)
         values = xp.concatenate([current[even - clo], _exp_at(pyramid.space, pred, d[odd])], axis=0)
         order = np.argsort(np.concatenate([np.flatnonzero(fine % 2 == 0), np.flatnonzero(fine % 2 == 1)]))
         current = values[order]

@@ -66,9 +66,6 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
     cm = motion.skeleton.cm_per_unit
 
     def trial(settings: CodecSettings):
-        key = settings.end_joints if isinstance(settings.end_joints, str) else tuple(settings.end_joints)
-        if key not in fits:
-            fits[key] = None
         enc = encode(motion, settings, positions=positions, full_model=fits.get(("model", settings.form)))
         if ("model", settings.form) not in fits:
             split_joints = enc.model.joints
@@ -196,8 +193,8 @@ def choose_bound(motion: Motion, target_distortion: float | None = None, max_err
         trials.append({"max_error_cm": e, "bytes": len(enc.data), "distortion": d, "ok": ok})
         if ok and (best is None or len(enc.data) < len(best[0].data)):
             best = (enc, d)
-        if target_distortion is None or (ok and bound is not None and e >= bound):
-            break
+        if target_distortion is None or (ok and bound is not None and e >= bound) or not 0 < d < math.inf:
+            break  # done, or a motionless clip (d is 0 or infinite whatever the bound)
         e *= 0.97 * target_distortion / max(d, 1e-12)
     if best is None:
         raise JaxmocError(f"no error bound tried reaches distortion {target_distortion} on this clip")

@@ -14,7 +14,7 @@ from jaxmoc.bitstream import container_version, pack, unpack
 from jaxmoc.codec import BoundedSettings, decode, decode_bounded, encode_bounded, read_sections
 from jaxmoc.codec.bounded import analytic_steps, lever_arms, motion_of, read_bounded
 from jaxmoc.codec.tracks import synthesize_group
-from jaxmoc.errors import InvalidMotionError, JmocFormatError
+from jaxmoc.errors import InvalidMotionError, InvalidSettingsError, JmocFormatError
 from jaxmoc.kinematics import reference_positions
 from jaxmoc.skeleton import Motion
 
@@ -198,13 +198,21 @@ def corrupt_cases(data):
         "no steps": (forged(lambda m: m["tracks"].pop("steps")), "malformed"),
         "animated joint out of range": (forged(lambda m: m["tracks"].update(animated=[10**6], translations=True)
                                                or m["tracks"]["steps"].update(translations=[0.1])), "animated"),
+        "frames overflowing an integer": (forged(lambda m: m.update(frames=1e400)), "malformed"),
+        "an animated index that is not a whole number": (forged(lambda m: m["tracks"].update(animated=[1.5], translations=True)
+                                                                or m["tracks"]["steps"].update(translations=[0.1])),
+                                                         "malformed|animated|fewer"),
+        "a step that makes coefficients out of range": (forged(lambda m: m["tracks"]["steps"].update(root=1e300)),
+                                                        "out of range"),
         "v1 header naming a representation": (pack([(b"META", json.dumps(meta).encode()), (b"SKEL", sections[b"SKEL"][0]),
                                                      (b"CODE", sections[b"CODE"][0])], version=1), "version-1"),
     }
 
 
 CORRUPT = ["truncated", "bit flip", "more frames than codes", "unknown representation", "a step missing", "a zero step",
-           "no steps", "animated joint out of range", "v1 header naming a representation"]
+           "no steps", "animated joint out of range", "frames overflowing an integer",
+           "an animated index that is not a whole number", "a step that makes coefficients out of range",
+           "v1 header naming a representation"]
 
 
 @pytest.mark.parametrize("case", CORRUPT)
@@ -214,12 +222,58 @@ def test_corrupt_version_2_files_are_refused_in_one_line(encoded, case):
     with pytest.raises(JmocFormatError, match=message) as info:
         decode(data)
     assert "\n" not in str(info.value)
+    with pytest.raises(JmocFormatError):  # `jaxmoc info` validates as a decoder does
+        jaxmoc.codec.describe(data)
 
 
-@pytest.mark.parametrize("bound", [0.0, -1.0, float("nan"), float("inf")])
+@pytest.mark.parametrize("bound", [0.0, -1.0, float("nan"), float("inf"), 1e-5])
 def test_a_bound_that_is_not_a_positive_number_is_refused(bound):
-    with pytest.raises(InvalidMotionError, match="positive"):
+    with pytest.raises(InvalidSettingsError, match="positive"):
         BoundedSettings(bound)
+
+
+@pytest.mark.parametrize("change", [{"levels": -1}, {"levels": 2.5}, {"max_scale": 0.0}, {"track_factors": (0.0,)},
+                                    {"search_steps": -1}, {"position_share": 1.0}], ids=str)
+def test_settings_that_cannot_encode_are_refused(change):
+    with pytest.raises(InvalidSettingsError):
+        BoundedSettings(1.0, **change)
+
+
+def test_rotations_that_are_not_unit_quaternions_are_refused():
+    walk = jaxmoc.load(jaxmoc.sample_path("walk")).slice(0, 32)
+    with pytest.raises(InvalidMotionError, match="unit quaternions"):
+        encode_bounded(walk.replace(rotations=walk.rotations * 1.01), BoundedSettings(1.0))
+
+
+def test_a_bound_finer_than_float32_holds_far_from_the_origin_is_refused_not_looped():
+    walk = jaxmoc.load(jaxmoc.sample_path("walk")).slice(0, 16)
+    far = walk.replace(root_positions=walk.root_positions + 3e5 + 0.37)
+    with pytest.raises(InvalidMotionError, match="finer than float32"):
+        encode_bounded(far, BoundedSettings(0.0002))
+
+
+def test_a_skeleton_of_no_height_encodes():
+    text = """HIERARCHY
+ROOT A
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation
+  End Site
+  {
+    OFFSET 0 0 0
+  }
+}
+MOTION
+Frames: 3
+Frame Time: 0.01
+0 0 0 0 0 0
+1 0 0 10 0 0
+2 0 0 20 0 0
+"""
+    motion = jaxmoc.io.bvh.parse_bvh(text)
+    enc = encode_bounded(motion, BoundedSettings(0.5))
+    assert worst_error_cm(reference_positions(motion), reference_positions(decode_bounded(enc.data)),
+                          motion.skeleton.cm_per_unit) <= 0.5
 
 
 @pytest.mark.parametrize("frames", [(0, 1), (100, 140), (1200, 1247), (0, 1247)])

@@ -30,11 +30,11 @@ import numpy as np
 
 from .. import quaternions as quat
 from ..bitstream import decode_varints, encode_varints, pack
-from ..errors import InvalidMotionError, JmocFormatError
+from ..errors import InvalidMotionError, InvalidSettingsError, JmocFormatError
 from ..kinematics import Kinematics, reference_positions
 from ..pyramid import analyze, max_levels, synthesize
 from ..skeleton import Motion, Skeleton
-from .header import LIMITS, check_limits, read_skeleton, require, skeleton_text
+from .header import LIMITS, MAX_COORDINATE, check_limits, parse_skeleton_text, read_skeleton, require, skeleton_text
 from .layout import Layout, default_levels, split_motion
 from .tracks import synthesize_groups
 
@@ -43,6 +43,11 @@ __all__ = ["BoundedSettings", "BoundedEncoded", "lever_arms", "analytic_steps", 
 
 #: The header's ``representation`` of these files (format version 2).
 REPRESENTATION = "bounded"
+#: How far another machine's float32 decode may move a point (cm): the encoder keeps every point
+#: this much inside the bound, so the promise holds for a decode on another device or chunking.
+DECODE_TOLERANCE_CM = 1e-4
+#: Closed-loop rounds that may tighten every step before the encoder gives up.
+MAX_TIGHTENING = 30
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,10 +72,20 @@ class BoundedSettings:
     track_factors: tuple[float, ...] = (2.0, 1.41, 1.19)
 
     def __post_init__(self):
-        if not (math.isfinite(self.max_error_cm) and self.max_error_cm > 0):
-            raise InvalidMotionError(f"the error bound must be a positive number of cm, got {self.max_error_cm}")
+        if not (isinstance(self.max_error_cm, (int, float)) and math.isfinite(self.max_error_cm)
+                and self.max_error_cm > DECODE_TOLERANCE_CM):
+            raise InvalidSettingsError(f"the error bound must be a positive number of cm above {DECODE_TOLERANCE_CM:g}, "
+                                       f"got {self.max_error_cm!r}")
         if not 0 < self.position_share < 1:
-            raise InvalidMotionError(f"position_share must be in (0, 1), got {self.position_share}")
+            raise InvalidSettingsError(f"position_share must be in (0, 1), got {self.position_share!r}")
+        if self.levels is not None and not (isinstance(self.levels, int) and self.levels >= 0):
+            raise InvalidSettingsError(f"levels must be a whole number >= 0, got {self.levels!r}")
+        if not (isinstance(self.search_steps, int) and self.search_steps >= 0):
+            raise InvalidSettingsError(f"search_steps must be a whole number >= 0, got {self.search_steps!r}")
+        if not (math.isfinite(self.max_scale) and self.max_scale >= 1):
+            raise InvalidSettingsError(f"max_scale must be at least 1, got {self.max_scale!r}")
+        if not all(math.isfinite(f) and f > 1 for f in self.track_factors):
+            raise InvalidSettingsError(f"track_factors must be numbers above 1, got {self.track_factors!r}")
 
 
 def lever_arms(skeleton: Skeleton, translations: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -124,8 +139,10 @@ def analytic_steps(skeleton: Skeleton, max_error_units: float, position_share: f
     rotation_error = (1.0 - position_share) * max_error_units
     moved = arms > 0
     theta = np.where(moved, rotation_error / np.maximum(counts * arms, 1e-300), 0.0)
-    # a rotation that moves nothing (a leaf joint without End Site) keeps the precision of a short bone
-    theta[~moved] = rotation_error / (0.05 * skeleton.height() * max(int(counts.max()), 1))
+    if (~moved).any():
+        # a rotation that moves nothing (a leaf joint without End Site) keeps the precision of a short bone
+        short = 0.05 * max(skeleton.height(), float(arms.max()), 1e-9)
+        theta[~moved] = rotation_error / (short * max(int(counts.max()), 1))
     return 2.0 * position_error / math.sqrt(3.0), 2.0 * theta / math.sqrt(3.0)
 
 
@@ -238,8 +255,10 @@ class BoundedEncoded:
         data: the ``.jmoc`` bytes (format version 2, representation ``"bounded"``).
         settings: the settings used.
         measured_max_error_cm: the decoder's largest error over every point and frame (float64 FK).
-        scale: the factor the closed loop put on the analytic steps.
-        trials: ``(scale, max error cm, code bytes)`` of every closed-loop trial.
+        scale: the root position's final step over its analytic step (the global factor, before
+            the per-track rounds).
+        trials: ``(step / analytic step, max error cm)`` of every closed-loop trial (of the root
+            position's step in the global rounds, of the track's step in the per-track rounds).
         encode_s: seconds.
     """
 
@@ -274,8 +293,13 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
     skeleton = split.skeleton
     frames = motion.num_frames
     levels = min(default_levels(frames) if settings.levels is None else settings.levels, max_levels(frames))
+    norms = np.linalg.norm(motion.rotations, axis=-1)
+    if np.abs(norms - 1).max() > 1e-6:
+        raise InvalidMotionError(f"rotations must be unit quaternions (a norm is {norms.flat[np.abs(norms - 1).argmax()]:.6g})")
     reference = reference_positions(motion) if reference is None else np.asarray(reference, np.float64)
-    bound = settings.max_error_cm
+    bound = settings.max_error_cm - DECODE_TOLERANCE_CM  # what the encoder aims at: the promise less a margin
+    # the loop measures on the skeleton as the decoder will read it back (text rounds the offsets)
+    skeleton = parse_skeleton_text(skeleton_text(skeleton), skeleton.source_format, skeleton.cm_per_unit, None, 0)
     translations = motion.joint_translations
     position_step, rotation_steps = analytic_steps(skeleton, bound / s.cm_per_unit, settings.position_share,
                                                    split.animated, translations)
@@ -304,9 +328,13 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
     # 1. one scale on the analytic steps: the largest that keeps the bound (a bisection on decodes)
     scale = 1.0
     coded, error = trial(analytic)
-    while error > bound:  # float error past the analytic bound: tighten until it holds
+    for _ in range(MAX_TIGHTENING):  # float error past the analytic bound: tighten until it holds
+        if error <= bound:
+            break
         scale *= 0.5 * bound / error
         coded, error = trial(analytic * scale)
+    else:
+        raise _precision_error(settings, reference, s.cm_per_unit)
     low, high = math.log(scale), math.log(scale * settings.max_scale)
     for _ in range(settings.search_steps):
         mid = 0.5 * (low + high)
@@ -328,14 +356,26 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
                 steps[i] *= factor
                 coded[i], error = candidate, e
     # 3. the file, checked with the decoder itself (float32): the promise is on its output
-    while True:
-        data = _pack(motion, skeleton, split.animated, levels, steps, [c for c, _ in coded], bound, error)
+    for _ in range(MAX_TIGHTENING):
+        codes = [c for c, _ in coded]
+        data = _pack(motion, skeleton, split.animated, levels, steps, codes, settings.max_error_cm, error)
         measured = max_error_cm(reference, decode_bounded(data))
         if measured <= bound:
             break
         steps *= 0.97
         coded, error = trial(steps)
-    return BoundedEncoded(data, settings, measured, scale, trials, time.perf_counter() - start)
+    else:
+        raise _precision_error(settings, reference, s.cm_per_unit)
+    # the header reports what the decoder measured (it does not change the decode)
+    data = _pack(motion, skeleton, split.animated, levels, steps, codes, settings.max_error_cm, measured)
+    return BoundedEncoded(data, settings, measured, float(steps[0] / analytic[0]), trials, time.perf_counter() - start)
+
+
+def _precision_error(settings: BoundedSettings, reference: np.ndarray, cm_per_unit: float) -> InvalidMotionError:
+    far = float(np.abs(reference).max()) * cm_per_unit
+    return InvalidMotionError(
+        f"an error bound of {settings.max_error_cm:g} cm is finer than float32 decoding holds for a motion "
+        f"{far:.3g} cm from the origin; loosen the bound or move the motion nearer the origin")
 
 
 def _pack(motion: Motion, skeleton: Skeleton, animated, levels: int, steps: np.ndarray, codes, bound_cm: float,
@@ -369,6 +409,7 @@ class BoundedStored:
         skeleton: the skeleton; frame_time: seconds; meta: the header.
         layout: the file's :class:`~jaxmoc.codec.layout.Layout`.
         coarse, details: per group, ``(B, n_L, 3)`` float32 and per level ``(B, n_odd, 3)`` float32.
+        animated: joints with translation tracks; has_translations: whether the source animated offsets.
     """
 
     skeleton: Skeleton
@@ -377,6 +418,8 @@ class BoundedStored:
     layout: Layout
     coarse: tuple
     details: tuple
+    animated: tuple[int, ...]
+    has_translations: bool
 
 
 def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
@@ -389,7 +432,8 @@ def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
         rotation_steps = np.asarray(tracks["steps"]["rotations"], np.float64)
         translation_steps = np.asarray(tracks["steps"]["translations"], np.float64)
         with_translations = bool(tracks["translations"])
-    except (ValueError, KeyError, TypeError) as e:
+        frame_time = float(meta["frame_time"])
+    except (ValueError, KeyError, TypeError, OverflowError, AttributeError) as e:
         raise JmocFormatError(path, meta_offset, f"header is malformed ({e.__class__.__name__}: {e})") from None
     require(1 <= frames <= LIMITS["frames"], path, meta_offset, f"absurd frame count {frames}")
     require(0 <= levels <= min(LIMITS["levels"], max_levels(frames)), path, meta_offset, "bad pyramid levels")
@@ -412,10 +456,15 @@ def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
         group_codes = track_codes[start : start + group.count]
         start += group.count
         step = np.asarray(steps[group.name], np.float64)[:, None, None]
-        coarse.append(jnp.asarray(np.stack([c for c, _ in group_codes]) * step, jnp.float32))
-        details.append(tuple(jnp.asarray(np.stack([d[level] for _, d in group_codes]) * step, jnp.float32)
-                             for level in range(levels)))
-    return BoundedStored(skeleton, float(meta["frame_time"]), meta, layout, tuple(coarse), tuple(details))
+        values = [np.stack([c for c, _ in group_codes]) * step]
+        values += [np.stack([d[level] for _, d in group_codes]) * step for level in range(levels)]
+        # a forged step can make any number: no coefficient of motion capture is this large
+        require(all(np.all(np.isfinite(v)) and (not v.size or np.abs(v).max() <= MAX_COORDINATE) for v in values),
+                path, meta_offset, "quantization steps make coefficients out of range")
+        coarse.append(jnp.asarray(values[0], jnp.float32))
+        details.append(tuple(jnp.asarray(v, jnp.float32) for v in values[1:]))
+    return BoundedStored(skeleton, frame_time, meta, layout, tuple(coarse), tuple(details), animated,
+                         with_translations)
 
 
 def decode_bounded(data: bytes, path=None, frames: tuple[int, int] | None = None) -> Motion:
@@ -436,9 +485,9 @@ def motion_of(stored: BoundedStored, frames: tuple[int, int] | None = None) -> M
     groups = synthesize_groups(stored.coarse, stored.details, layout.frames, tuple(g.space for g in layout.groups),
                                frames)
     decoded = {g.name: np.asarray(x, np.float64) for g, x in zip(layout.groups, groups)}
-    animated = tuple(stored.meta["tracks"]["animated"])
+    animated = stored.animated
     root = decoded["root"][0]
     rotations = np.swapaxes(decoded["rotations"], 0, 1)
     translations = np.swapaxes(decoded["translations"], 0, 1) if animated else None
-    return _decoded_motion(stored.skeleton, stored.frame_time, bool(stored.meta["tracks"]["translations"]), animated,
-                           root, rotations, translations)
+    return _decoded_motion(stored.skeleton, stored.frame_time, stored.has_translations, animated, root, rotations,
+                           translations)

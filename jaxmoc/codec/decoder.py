@@ -101,7 +101,7 @@ def read(data: bytes, path=None) -> Stored:
         return _read_pga(sections, meta, path)
     except JmocFormatError:
         raise
-    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:  # a forged header's fields
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError) as e:  # a forged header
         raise JmocFormatError(path, meta_offset, f"header is malformed ({e.__class__.__name__}: {e})") from None
 
 
@@ -220,8 +220,14 @@ def decompress(data: bytes, path=None, frames: tuple[int, int] | None = None) ->
 
 
 def describe(data: bytes, path=None) -> str:
-    """A summary of a ``.jmoc`` file from its header (no decode)."""
+    """A summary of a ``.jmoc`` file from its header (validated as a decoder would; no IK, no synthesis)."""
     sections, meta = read_sections(data, path)
+    if meta["representation"] == "bounded":
+        from .bounded import read_bounded
+
+        read_bounded(sections, meta, path)
+    else:
+        read(data, path)
     version = container_version(data)
     lines = [f"{path or '<bytes>'}: jaxmoc file, format version {version}, {len(data)} bytes",
              f"  frames      {meta['frames']} at {1 / meta['frame_time']:.3f} fps"]

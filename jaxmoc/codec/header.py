@@ -70,7 +70,7 @@ def read_meta(sections: dict, path, version: int = 1) -> dict:
         ft = float(meta["frame_time"])
         cm = float(meta["cm_per_unit"])
         representation = meta.setdefault("representation", "pga") if version >= 2 else "pga"
-    except (ValueError, KeyError, TypeError, UnicodeDecodeError, AttributeError) as e:
+    except (ValueError, KeyError, TypeError, UnicodeDecodeError, AttributeError, OverflowError) as e:
         raise JmocFormatError(path, offset, f"header is malformed ({e.__class__.__name__}: {e})") from None
     if version < 2 and "representation" in meta:
         raise JmocFormatError(path, offset, "a version-1 header names a representation")
@@ -79,6 +79,7 @@ def read_meta(sections: dict, path, version: int = 1) -> dict:
     require(1 <= frames <= LIMITS["frames"], path, offset, f"absurd frame count {frames}")
     require(math.isfinite(ft) and ft > 0 and math.isfinite(cm) and cm > 0, path, offset, "bad frame time or unit")
     require(meta.get("format") in ("bvh", "asf"), path, offset, "unknown skeleton format")
+    meta["frames"], meta["frame_time"], meta["cm_per_unit"] = frames, ft, cm  # checked numbers, not strings
     if representation == "pga":
         _check_pga_meta(meta, path, offset)
     return meta
@@ -91,7 +92,7 @@ def _check_pga_meta(meta: dict, path, offset: int) -> None:
         k = int(model["k"])
         levels, drop = int(tracks["levels"]), int(tracks["drop"])
         frames = int(meta["frames"])
-    except (ValueError, KeyError, TypeError) as e:
+    except (ValueError, KeyError, TypeError, OverflowError) as e:
         raise JmocFormatError(path, offset, f"header is malformed ({e.__class__.__name__}: {e})") from None
     require(1 <= k <= LIMITS["geodesics"], path, offset, f"absurd geodesic count {k}")
     require(0 <= drop <= levels <= min(LIMITS["levels"], max_levels(frames)), path, offset, "bad pyramid levels")
