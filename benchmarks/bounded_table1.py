@@ -57,6 +57,8 @@ def main():
                        "max_error_cm": errors["max_cm"], "mean_error_cm": errors["mean_cm"],
                        "search_s": time.perf_counter() - start, "trials": len(chosen.trials)}
             p = pga.get(relative, {}).get(f"d{target}")
+            if p is not None and "compressed_bytes" not in p:  # table1.py found no PGA/IK setting meeting it
+                p = None
             winner = "bounded" if p is None or size < p["compressed_bytes"] else "pga"
             row[f"d{target}"] = {"bounded": bounded, "pga": p and {k: p[k] for k in ("compressed_bytes", "ratio",
                                                                                       "distortion", "max_error_cm")},
