@@ -21,6 +21,9 @@ def load_data():
     return load_clip
 
 
+#: The longest test files (measured), started first.
+FIRST = ["test_research.py", "test_notebooks.py", "test_bounded.py", "test_codec.py", "test_api.py", "test_rate.py",
+         "test_cli.py"]
 #: Test files that run on one worker, by group name.
 SHARED_WORKER = {"test_research.py": "research", "test_notebooks.py": "research",
                  "test_codec.py": "codec", "test_api.py": "codec", "test_rate.py": "codec"}
@@ -34,7 +37,9 @@ def pytest_collection_modifyitems(config, items):
     executables, and the research tests and the notebooks share one, so the notebooks find what
     the tests compiled in the persistent cache.
     """
-    items.sort(key=lambda item: item.path.name == "test_notebooks.py")
+    # the longest groups first, so that the two workers finish together; the notebooks last in theirs
+    items.sort(key=lambda item: (FIRST.index(item.path.name) if item.path.name in FIRST else len(FIRST),
+                                 item.path.name == "test_notebooks.py"))
     if not config.pluginmanager.hasplugin("xdist"):  # its mark is unknown without it
         return
     for item in items:

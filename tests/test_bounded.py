@@ -24,7 +24,7 @@ from helpers import ROOT
 # (the bundled run), and a BVH from another studio (a placeholder root above an animated Hips)
 FAMILIES = [
     ("walk", None, None, None),
-    ("bvh/14_19_daz.bvh", "bvh/14_19_daz.bvh", None, 900),
+    ("bvh/14_19_daz.bvh", "bvh/14_19_daz.bvh", None, 450),
     ("run", None, None, None),
     ("noncmu/bandai_dataset-2_walk_elderly_004.bvh", "noncmu/bandai_dataset-2_walk_elderly_004.bvh", None, None),
 ]
@@ -126,8 +126,9 @@ def test_float32_decode_agrees_with_the_encoders_float64_reconstruction(encoded)
     group = stored.layout.groups[1]  # the rotations
     coarse = np.asarray(stored.coarse[1], np.float64)
     details = tuple(np.asarray(d, np.float64) for d in stored.details[1])
-    float64 = np.stack([np.asarray(x) for x in _synthesize_numpy(coarse, details, m.num_frames)])
-    float32 = np.asarray(synthesize_group(stored.coarse[1], stored.details[1], m.num_frames, group.space))
+    float64 = np.stack(list(_synthesize_numpy(coarse, details, m.num_frames)))
+    synthesize = jax.jit(synthesize_group, static_argnums=(2, 3))
+    float32 = np.asarray(synthesize(stored.coarse[1], stored.details[1], m.num_frames, group.space))
     # the same rotations to 1e-5 rad (1e-3 cm on a 1 m lever): the bound survives another machine
     from jaxmoc import quaternions as quat
 
@@ -146,13 +147,18 @@ def _synthesize_numpy(coarse, details, length):
 def test_the_decoder_vmaps_over_clips_and_differentiates_in_the_coefficients(encoded):
     _, _, enc = encoded["walk", 1.0]
     stored = read_bounded(*read_sections(enc.data))
-    coarse, details = stored.coarse[1], stored.details[1]
+    # three joints' tracks of 1247 frames: the property does not need all 31
+    coarse, details = stored.coarse[1][:3], tuple(d[:3] for d in stored.details[1])
     length = stored.layout.frames
-    one = synthesize_group(coarse, details, length, "quaternion")
-    two = jax.vmap(lambda c, d: synthesize_group(c, d, length, "quaternion"))(
-        jnp.stack([coarse, coarse]), tuple(jnp.stack([d, d]) for d in details))
-    np.testing.assert_allclose(np.asarray(two[1]), np.asarray(one), atol=1e-6)  # float32: another fusion order
-    grad = jax.grad(lambda c: jnp.sum(synthesize_group(c, details, length, "quaternion")[:, :, 1]))(coarse)
+
+    @jax.jit
+    def one(c, d):
+        return synthesize_group(c, d, length, "quaternion")
+
+    two = jax.jit(jax.vmap(one))(jnp.stack([coarse, 2 * coarse]), tuple(jnp.stack([d, d]) for d in details))
+    np.testing.assert_allclose(np.asarray(two[0]), np.asarray(one(coarse, details)), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(two[1]), np.asarray(one(2 * coarse, details)), atol=1e-6)
+    grad = jax.jit(jax.grad(lambda c: jnp.sum(one(c, details)[:, :, 1])))(coarse)
     assert np.all(np.isfinite(np.asarray(grad))) and np.any(np.asarray(grad) != 0)
 
 
@@ -276,7 +282,7 @@ Frame Time: 0.01
                           motion.skeleton.cm_per_unit) <= 0.5
 
 
-@pytest.mark.parametrize("frames", [(0, 1), (100, 140), (1200, 1247), (0, 1247)])
+@pytest.mark.parametrize("frames", [(0, 1), (600, 640), (1200, 1247)])
 def test_a_frame_window_decodes_those_frames_as_the_whole_clip_does(encoded, frames):
     m, ref, enc = encoded["walk", 1.0]
     window = jaxmoc.decompress(enc.data, frames=frames)

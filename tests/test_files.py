@@ -263,7 +263,7 @@ def _bad_output(tmp_path, monkeypatch, case):
         return tmp_path / "ro" / "out.bvh", True, "the output directory .*ro is not writable"
     if case == "exists":
         (tmp_path / "out.bvh").write_text("keep me")
-        return tmp_path / "out.bvh", False, r"file exists; pass force=True \(CLI: --force\)"
+        return tmp_path / "out.bvh", False, r"file exists; pass force=True to overwrite it"
     if case == "fifo_force":
         os.mkfifo(tmp_path / "out.bvh")
         return tmp_path / "out.bvh", True, "exists and is not a regular file"

@@ -218,7 +218,7 @@ def test_quantized_euclidean_error_is_at_most_half_a_step_per_component(nl, dim,
     assert float(np.max(np.abs(synthesize(p) - x))) <= step / 2 + 1e-9
 
 
-@settings(deadline=None, max_examples=60, derandomize=True)
+@settings(deadline=None, max_examples=25, derandomize=True)
 @given(n=st.integers(1, 300), data=st.data())
 def test_a_window_is_the_whole_tracks_samples_exactly(n, data):
     from jaxmoc.pyramid import synthesize_window

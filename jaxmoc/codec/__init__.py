@@ -18,8 +18,8 @@ and the top-level :func:`jaxmoc.compress` live above this package (:mod:`jaxmoc.
 """
 
 from .bounded import BoundedEncoded, BoundedSettings, decode_bounded, encode_bounded
-from .decoder import (Decoded, Stored, decode, decompress, describe, describe_file, geodesic_bucket, read,
-                      read_sections, reconstruct)
+from .decoder import Decoded, Stored, decode, decompress, describe, describe_file, geodesic_bucket, read, reconstruct
+from .header import read_sections
 from .encoder import Encoded, encode
 from .settings import CodecSettings, settings_of
 

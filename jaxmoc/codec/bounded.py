@@ -34,7 +34,8 @@ from ..errors import InvalidMotionError, InvalidSettingsError, JmocFormatError
 from ..kinematics import Kinematics, reference_positions
 from ..pyramid import analyze, max_levels, synthesize
 from ..skeleton import Motion, Skeleton
-from .header import LIMITS, MAX_COORDINATE, check_limits, parse_skeleton_text, read_skeleton, require, skeleton_text
+from .header import (LIMITS, MAX_COORDINATE, check_limits, parse_skeleton_text, read_sections, read_skeleton,
+                     require, skeleton_text)
 from .layout import Layout, default_levels, split_motion
 from .tracks import synthesize_groups
 
@@ -470,8 +471,6 @@ def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
 def decode_bounded(data: bytes, path=None, frames: tuple[int, int] | None = None) -> Motion:
     """Error-bounded ``.jmoc`` bytes to a :class:`Motion` (pure-JAX synthesis, no IK); ``frames``
     ``(a, b)`` decodes only frames ``a .. b-1``."""
-    from .decoder import read_sections
-
     sections, meta = read_sections(data, path)
     return motion_of(read_bounded(sections, meta, path), frames)
 

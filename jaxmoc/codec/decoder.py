@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import quaternions as quat
-from ..bitstream import container_version, decode_varints, unpack
+from ..bitstream import container_version, decode_varints
 from ..errors import JmocFormatError
 from ..ik import IKOptions, IKResult, solve_ik
 from ..io.asfamc import project_to_dofs
@@ -22,7 +22,8 @@ from ..kinematics import Kinematics
 from ..pga import PoseModel
 from ..pyramid import from_codes, synthesize
 from ..skeleton import Motion, Skeleton
-from .header import read_meta, read_skeleton, require
+from .bounded import check_frames, motion_of, read_bounded
+from .header import read_sections, read_skeleton, require
 from .layout import Layout
 from .model import ModelCodes, dequantize_model
 
@@ -82,12 +83,6 @@ class Decoded:
     targets: np.ndarray | None  # (T, E, 3) decoded end-joint trajectories (None: error-bounded file)
     decode_s: float
     meta: dict
-
-
-def read_sections(data: bytes, path=None) -> tuple[dict, dict]:
-    """``(sections, meta)`` of validated ``.jmoc`` bytes of any version (``meta["representation"]`` set)."""
-    sections = unpack(data, path)
-    return sections, read_meta(sections, path, container_version(data))
 
 
 def read(data: bytes, path=None) -> Stored:
@@ -198,8 +193,6 @@ def decode(data: bytes, path=None, ik_options: IKOptions | None = None, frames: 
     those frames alone (coarse to fine from ``a``, so a frame can differ from the whole clip's
     decode by the IK's tolerance).
     """
-    from .bounded import check_frames, motion_of, read_bounded
-
     start = time.perf_counter()
     sections, meta = read_sections(data, path)
     if frames is not None:
@@ -223,8 +216,6 @@ def describe(data: bytes, path=None) -> str:
     """A summary of a ``.jmoc`` file from its header (validated as a decoder would; no IK, no synthesis)."""
     sections, meta = read_sections(data, path)
     if meta["representation"] == "bounded":
-        from .bounded import read_bounded
-
         read_bounded(sections, meta, path)
     else:
         read(data, path)

@@ -13,7 +13,7 @@ from ..io.bvh import format_hierarchy, parse_hierarchy
 from ..pyramid import max_levels
 from ..skeleton import Skeleton
 
-__all__ = ["LIMITS", "MAX_COORDINATE", "check_limits", "SECTIONS", "REPRESENTATIONS", "require", "read_meta", "skeleton_text", "parse_skeleton_text", "read_skeleton"]
+__all__ = ["LIMITS", "MAX_COORDINATE", "check_limits", "SECTIONS", "REPRESENTATIONS", "require", "read_meta", "skeleton_text", "parse_skeleton_text", "read_skeleton", "read_sections"]
 
 #: Caps a reader checks before allocating anything.
 LIMITS = {"frames": 10_000_000, "joints": 2_000, "end_points": 500, "geodesics": 6_000, "levels": 30}
@@ -83,6 +83,14 @@ def read_meta(sections: dict, path, version: int = 1) -> dict:
     if representation == "pga":
         _check_pga_meta(meta, path, offset)
     return meta
+
+
+def read_sections(data: bytes, path=None) -> tuple[dict, dict]:
+    """``(sections, meta)`` of validated ``.jmoc`` bytes of any version (``meta["representation"]`` set)."""
+    from ..bitstream import container_version, unpack
+
+    sections = unpack(data, path)
+    return sections, read_meta(sections, path, container_version(data))
 
 
 def _check_pga_meta(meta: dict, path, offset: int) -> None:
