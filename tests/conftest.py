@@ -21,12 +21,11 @@ def load_data():
     return load_clip
 
 
-#: The longest test files (measured), started first.
-FIRST = ["test_research.py", "test_notebooks.py", "test_bounded.py", "test_codec.py", "test_api.py", "test_rate.py",
-         "test_cli.py"]
-#: Test files that run on one worker, by group name.
-SHARED_WORKER = {"test_research.py": "research", "test_notebooks.py": "research",
-                 "test_codec.py": "codec", "test_api.py": "codec", "test_rate.py": "codec"}
+#: The longest test files (measured), started first; the notebooks run last, once the tests have
+#: filled the persistent compilation cache with what they use.
+FIRST = ["test_research.py", "test_bounded.py", "test_codec.py", "test_api.py", "test_rate.py", "test_cli.py"]
+#: Test files that run on one worker, by group name (they share in-memory executables).
+SHARED_WORKER = {"test_codec.py": "codec", "test_api.py": "codec", "test_rate.py": "codec"}
 
 
 def pytest_collection_modifyitems(config, items):
@@ -34,12 +33,12 @@ def pytest_collection_modifyitems(config, items):
 
     Under ``-n 2 --dist loadgroup`` a module's fixtures (and the executables they compile) are built
     once; files that solve the same IK (:data:`SHARED_WORKER`) share a worker and its in-memory
-    executables, and the research tests and the notebooks share one, so the notebooks find what
-    the tests compiled in the persistent cache.
+    executables. The notebooks come last, so they find what the tests compiled in the persistent
+    cache.
     """
     # the longest groups first, so that the two workers finish together; the notebooks last in theirs
-    items.sort(key=lambda item: (FIRST.index(item.path.name) if item.path.name in FIRST else len(FIRST),
-                                 item.path.name == "test_notebooks.py"))
+    items.sort(key=lambda item: (item.path.name == "test_notebooks.py",
+                                 FIRST.index(item.path.name) if item.path.name in FIRST else len(FIRST)))
     if not config.pluginmanager.hasplugin("xdist"):  # its mark is unknown without it
         return
     for item in items:

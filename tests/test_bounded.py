@@ -145,9 +145,9 @@ def _synthesize_numpy(coarse, details, length):
 
 
 def test_the_decoder_vmaps_over_clips_and_differentiates_in_the_coefficients(encoded):
-    _, _, enc = encoded["walk", 1.0]
+    _, _, enc = encoded["run", 1.0]
     stored = read_bounded(*read_sections(enc.data))
-    # three joints' tracks of 1247 frames: the property does not need all 31
+    # three joints' tracks of the 141-frame run: the property does not need every joint
     coarse, details = stored.coarse[1][:3], tuple(d[:3] for d in stored.details[1])
     length = stored.layout.frames
 

@@ -89,9 +89,10 @@ def test_statuses_have_names():
         IKSolver(jac="central")
 
 
-@pytest.mark.parametrize("solver", [IKSolver(linear_solver="qr"), IKSolver(jac="bwd")], ids=["qr", "bwd"])
-def test_qr_and_reverse_mode_reach_the_default_solution(setup, solver):
-    """The other linear solve and Jacobian mode find the same minimum as Cholesky + forward mode."""
+def test_qr_and_reverse_mode_reach_the_default_solution(setup):
+    """The other linear solve and Jacobian mode (together: one compile) find the same minimum as
+    Cholesky + forward mode."""
+    solver = IKSolver(linear_solver="qr", jac="bwd")
     m, model, kin, ends, positions = setup
     frames = slice(0, 64)
     residual = EndPointResidual(model, kin, tuple(ends), (0,), float(m.skeleton.height()))
