@@ -43,4 +43,6 @@ def pytest_collection_modifyitems(config, items):
         return
     for item in items:
         name = item.path.name
-        item.add_marker(pytest.mark.xdist_group(SHARED_WORKER.get(name, name)))
+        # each notebook a group of its own: at the end of the run both workers share them
+        group = item.nodeid if name == "test_notebooks.py" else SHARED_WORKER.get(name, name)
+        item.add_marker(pytest.mark.xdist_group(group))

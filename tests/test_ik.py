@@ -95,6 +95,7 @@ def test_qr_and_reverse_mode_reach_the_default_solution(setup):
     solver = IKSolver(linear_solver="qr", jac="bwd")
     m, model, kin, ends, positions = setup
     frames = slice(0, 64)
+    model = model.truncate(6)  # a smaller solve compiles faster; the solvers' paths are the same
     residual = EndPointResidual(model, kin, tuple(ends), (0,), float(m.skeleton.height()))
     args = (jnp.zeros((64, model.k)), jnp.asarray(m.root_positions[frames], jnp.float32),
             jnp.asarray(m.rotations[frames, :1], jnp.float32), jnp.asarray(positions[frames][:, list(ends)], jnp.float32))
