@@ -21,9 +21,11 @@ def load_data():
     return load_clip
 
 
-#: The longest test files (measured), started first; the notebooks run last, once the tests have
-#: filled the persistent compilation cache with what they use.
-FIRST = ["test_research.py", "test_bounded.py", "test_codec.py", "test_api.py", "test_rate.py", "test_cli.py"]
+#: The longest test files (measured), started first. The research notebook (the longest test)
+#: follows the research tests, whose executables it finds in the persistent compilation cache;
+#: the other notebooks run last, once the tests have filled the cache with what they use.
+FIRST = ["test_research.py", "03_research", "test_bounded.py", "test_codec.py", "test_api.py", "test_rate.py",
+         "test_cli.py"]
 #: Test files that run on one worker, by group name (they share in-memory executables).
 SHARED_WORKER = {"test_codec.py": "codec", "test_api.py": "codec", "test_rate.py": "codec"}
 
@@ -37,8 +39,12 @@ def pytest_collection_modifyitems(config, items):
     cache.
     """
     # the longest groups first, so that the two workers finish together; the notebooks last in theirs
-    items.sort(key=lambda item: (item.path.name == "test_notebooks.py",
-                                 FIRST.index(item.path.name) if item.path.name in FIRST else len(FIRST)))
+    def rank(item):
+        name = "03_research" if "03_research" in item.nodeid else item.path.name
+        last = name == "test_notebooks.py"
+        return last, FIRST.index(name) if name in FIRST else len(FIRST)
+
+    items.sort(key=rank)
     if not config.pluginmanager.hasplugin("xdist"):  # its mark is unknown without it
         return
     for item in items:

@@ -24,7 +24,7 @@ from helpers import ROOT
 # (the bundled run), and a BVH from another studio (a placeholder root above an animated Hips)
 FAMILIES = [
     ("walk", None, None, None),
-    ("bvh/14_19_daz.bvh", "bvh/14_19_daz.bvh", None, 450),
+    ("bvh/14_19_daz.bvh", "bvh/14_19_daz.bvh", None, 300),
     ("run", None, None, None),
     ("noncmu/bandai_dataset-2_walk_elderly_004.bvh", "noncmu/bandai_dataset-2_walk_elderly_004.bvh", None, None),
 ]
