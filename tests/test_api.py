@@ -36,15 +36,20 @@ def test_settings_with_applies_overrides():
     assert settings_with(SETTINGS, {"geodesics": 4}).geodesics == 4
 
 
-def test_a_target_runs_rate_control_and_keeps_the_fields_given(walk):
-    data = jaxmoc.compress(walk, SETTINGS, target_distortion=12.0, geodesics=12, end_joints="merged", drop_levels=2,
-                           representation="pga")
-    meta = json.loads(unpack(data)[b"META"][0])
-    assert meta["model"]["k"] == 12 and meta["tracks"]["drop"] == 2  # fixed by the caller
-    decoded = jaxmoc.decompress(data)
-    assert distortion(jaxmoc.global_positions(walk), jaxmoc.global_positions(decoded)) <= 12.0
-    # rate control spends the target: coarser than the fixed default steps
-    assert len(data) < len(encode(walk, SETTINGS).data)
+def test_a_target_runs_rate_control_with_the_fields_given_kept(walk, monkeypatch):
+    """The dispatch itself (rate control's own promise is test_rate's): what reaches the search."""
+    import types
+
+    calls = []
+
+    def choose_settings(motion, target, end_bound, settings, fixed, max_error_cm=None):
+        calls.append((target, end_bound, settings.geodesics, settings.drop_levels, set(fixed), max_error_cm))
+        return types.SimpleNamespace(encoded=types.SimpleNamespace(data=b"pga", representation="pga"))
+
+    monkeypatch.setattr(jaxmoc.api, "choose_settings", choose_settings)
+    data = jaxmoc.compress(walk, SETTINGS, target_distortion=12.0, geodesics=10, drop_levels=2, representation="pga")
+    assert data == b"pga"
+    assert calls == [(12.0, None, 10, 2, {"geodesics", "drop_levels"}, None)]
 
 
 def test_evaluate_reports_the_round_trip(walk):
@@ -67,16 +72,36 @@ def test_a_bound_on_every_joint_gives_an_error_bounded_file_that_keeps_it(walk):
     assert errors.max() * walk.skeleton.cm_per_unit <= 1.0
 
 
-def test_auto_keeps_the_smaller_representation_that_meets_the_targets(walk):
-    # a distortion target alone: both representations can meet it, and the smaller file wins
-    chosen = encode_motion(walk, SETTINGS, target_distortion=12.0, fixed={"geodesics", "end_joints", "ik"})
+@pytest.mark.parametrize("sizes,winner", [((10, 20), "bounded"), ((30, 20), "pga")])
+def test_auto_keeps_the_smaller_representation_that_meets_the_targets(walk, monkeypatch, sizes, winner):
+    import types
+
+    def candidate(size, kind):
+        return types.SimpleNamespace(encoded=types.SimpleNamespace(data=b"x" * size, representation=kind))
+
+    monkeypatch.setattr(jaxmoc.api, "choose_bound", lambda motion, **targets: candidate(sizes[0], "bounded"))
+    monkeypatch.setattr(jaxmoc.api, "choose_settings", lambda *a, **k: candidate(sizes[1], "pga"))
+    assert encode_motion(walk, SETTINGS, target_distortion=12.0).representation == winner
+
+
+def test_auto_keeps_what_one_search_found_when_the_other_cannot(walk, monkeypatch):
+    import types
+
+    def refuse(*a, **k):
+        raise JaxmocError("no settings reach it")
+
+    monkeypatch.setattr(jaxmoc.api, "choose_settings", refuse)
+    monkeypatch.setattr(jaxmoc.api, "choose_bound", lambda motion, **targets: types.SimpleNamespace(
+        encoded=types.SimpleNamespace(data=b"b", representation="bounded")))
+    assert encode_motion(walk, SETTINGS, target_distortion=1.0).representation == "bounded"
+    monkeypatch.setattr(jaxmoc.api, "choose_bound", refuse)
+    with pytest.raises(JaxmocError, match="no settings"):
+        encode_motion(walk, SETTINGS, target_distortion=1.0)
+
+
+def test_a_distortion_target_alone_is_met_by_an_error_bounded_file(walk):
     bounded = encode_motion(walk, SETTINGS, target_distortion=12.0, representation="bounded")
-    # the PGA/IK search is deterministic and test_rate checks it; here: auto is never worse than bounded
-    assert len(chosen.data) <= len(bounded.data)
-    assert chosen.representation in ("bounded", "pga")
-    assert distortion(reference_positions(walk), reference_positions(jaxmoc.decompress(chosen.data))) <= 12.0
-    d = distortion(reference_positions(walk), reference_positions(jaxmoc.decompress(bounded.data)))
-    assert d <= 12.0
+    assert distortion(reference_positions(walk), reference_positions(jaxmoc.decompress(bounded.data))) <= 12.0
 
 
 def test_an_unknown_representation_or_a_bounded_file_without_a_bound_is_refused(walk):
