@@ -33,7 +33,8 @@ import numpy as np
 from . import quaternions as quat
 from .errors import InvalidMotionError
 
-__all__ = ["Pyramid", "analyze", "synthesize", "max_levels", "level_sizes", "drop_finest", "from_codes", "Space"]
+__all__ = ["Pyramid", "analyze", "synthesize", "max_levels", "level_sizes", "drop_finest", "from_codes", "Space",
+           "predict", "log_at", "exp_at", "interleave", "quantize", "odd_frames"]
 
 Space = Literal["euclidean", "quaternion"]
 
@@ -84,15 +85,17 @@ def _stencil(coarse: int, odd: int) -> tuple[np.ndarray, np.ndarray]:
     return idx, w
 
 
-def _log_at(space, base, x):
+def log_at(space, base, x):
+    """The detail reaching ``x`` from ``base``: ``x - base`` in R^d, ``log(base^-1 x)`` on quaternions."""
     return x - base if space == "euclidean" else quat.rminus(x, base)
 
 
-def _exp_at(space, base, v):
+def exp_at(space, base, v):
+    """``base`` moved by the detail ``v`` (the inverse of :func:`log_at`)."""
     return base + v if space == "euclidean" else quat.rplus(base, v)
 
 
-def _predict(space: str, coarse: jax.Array, odd: int) -> jax.Array:
+def predict(space: str, coarse: jax.Array, odd: int) -> jax.Array:
     """Predicted odd samples ``(odd, ..., D)`` from ``(K, ..., D)`` coarse samples (the middle axes
     are tracks coded together)."""
     idx, w = _stencil(coarse.shape[0], odd)
@@ -104,13 +107,19 @@ def _predict_rows(space: str, coarse: jax.Array, idx: np.ndarray, w: np.ndarray,
     tangent space at ``coarse[base_index]``."""
     xp = quat.array_namespace(coarse)
     base = coarse[base_index]
-    tangent = _log_at(space, base[:, None], coarse[idx])  # (odd, 4, ..., D)
+    tangent = log_at(space, base[:, None], coarse[idx])  # (odd, 4, ..., D)
     # one track keeps its own contraction: the same arithmetic, to the bit, as files written before
     spec = "om,omd->od" if tangent.ndim == 3 else "om,om...->o..."
-    return _exp_at(space, base, xp.einsum(spec, xp.asarray(w, dtype=coarse.dtype), tangent))
+    return exp_at(space, base, xp.einsum(spec, xp.asarray(w, dtype=coarse.dtype), tangent))
 
 
-def _interleave(coarse: jax.Array, odd: jax.Array, length: int) -> jax.Array:
+def odd_frames(length: int, level: int) -> np.ndarray:
+    """Indices into the finest level of level ``level``'s odd samples (its details): ``(2m + 1) 2^level``."""
+    return np.arange(2**level, length, 2 ** (level + 1))
+
+
+def interleave(coarse: jax.Array, odd: jax.Array, length: int) -> jax.Array:
+    """One level finer: the coarse samples at even positions, ``odd`` between them, ``length`` in all."""
     xp = quat.array_namespace(coarse, odd)
     k = odd.shape[0]
     pairs = xp.stack([coarse[:k], odd], axis=1).reshape((2 * k,) + coarse.shape[1:])
@@ -121,7 +130,8 @@ def _interleave(coarse: jax.Array, odd: jax.Array, length: int) -> jax.Array:
 MAX_CODE = 2**40
 
 
-def _quantize(x, step):
+def quantize(x, step):
+    """``(integer codes, dequantized values)`` of ``x`` rounded to multiples of ``step``."""
     xp = quat.array_namespace(x)
     codes = xp.round(x / step)
     if xp is np and codes.size and not (np.all(np.isfinite(codes)) and np.abs(codes).max() <= MAX_CODE):
@@ -192,28 +202,28 @@ def analyze(
     if coarse_step is None:
         coarse = coarse_true
     elif space == "euclidean":
-        coarse_codes, coarse = _quantize(coarse_true, coarse_step)
+        coarse_codes, coarse = quantize(coarse_true, coarse_step)
     else:
-        coarse_codes, rotvec = _quantize(quat.log(coarse_true), coarse_step)
+        coarse_codes, rotvec = quantize(quat.log(coarse_true), coarse_step)
         coarse = quat.exp(rotvec)
     current = coarse
     details, detail_codes = [], []
     for level in range(levels - 1, -1, -1):
         fine = x[:: 2**level]
         odd_true = fine[1::2]
-        pred = _predict(space, current, odd_true.shape[0])
+        pred = predict(space, current, odd_true.shape[0])
         if level < drop:
             d = quat.array_namespace(x).zeros(odd_true.shape[:-1] + (3 if space == "quaternion" else x.shape[-1],),
                                               x.dtype)
             codes = None
         else:
-            d = _log_at(space, pred, odd_true)
+            d = log_at(space, pred, odd_true)
             codes = None
             if detail_step is not None:
-                codes, d = _quantize(d, detail_step)
+                codes, d = quantize(d, detail_step)
         details.append(d)
         detail_codes.append(codes)
-        current = _interleave(current, _exp_at(space, pred, d), sizes[level])
+        current = interleave(current, exp_at(space, pred, d), sizes[level])
     pyramid = Pyramid(coarse, tuple(details), n, space)
     quantized = coarse_step is not None or detail_step is not None
     return pyramid, ((coarse_codes, tuple(detail_codes)) if quantized else None)
@@ -225,8 +235,8 @@ def synthesize(pyramid: Pyramid) -> jax.Array:
     current = pyramid.coarse
     for i, d in enumerate(pyramid.details):
         level = pyramid.levels - 1 - i
-        pred = _predict(pyramid.space, current, d.shape[0])
-        current = _interleave(current, _exp_at(pyramid.space, pred, d), sizes[level])
+        pred = predict(pyramid.space, current, d.shape[0])
+        current = interleave(current, exp_at(pyramid.space, pred, d), sizes[level])
     return current
 
 
@@ -260,7 +270,7 @@ def synthesize_window(pyramid: Pyramid, start: int, stop: int) -> jax.Array:
         idx, w = _stencil(sizes[level + 1], d.shape[0])
         neighbours = np.clip(idx[odd] - clo, 0, chi - clo - 1)  # zero-weight entries may fall outside
         pred = _predict_rows(pyramid.space, current, neighbours, w[odd], np.minimum(odd, sizes[level + 1] - 1) - clo)
-        values = xp.concatenate([current[even - clo], _exp_at(pyramid.space, pred, d[odd])], axis=0)
+        values = xp.concatenate([current[even - clo], exp_at(pyramid.space, pred, d[odd])], axis=0)
         order = np.argsort(np.concatenate([np.flatnonzero(fine % 2 == 0), np.flatnonzero(fine % 2 == 1)]))
         current = values[order]
     return current

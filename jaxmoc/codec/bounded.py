@@ -32,8 +32,9 @@ from .. import quaternions as quat
 from ..bitstream import decode_varints, encode_varints, pack
 from ..errors import InvalidMotionError, InvalidSettingsError, JmocFormatError
 from ..kinematics import Kinematics, reference_positions
-from ..pyramid import analyze, max_levels, synthesize
+from ..pyramid import analyze, exp_at, interleave, level_sizes, log_at, max_levels, odd_frames, predict, quantize, synthesize
 from ..skeleton import Motion, Skeleton
+from .budget import FrameErrors
 from .header import (LIMITS, MAX_COORDINATE, check_limits, parse_skeleton_text, read_sections, read_skeleton,
                      require, skeleton_text)
 from .layout import Layout, default_levels, split_motion
@@ -49,6 +50,8 @@ REPRESENTATION = "bounded"
 DECODE_TOLERANCE_CM = 1e-4
 #: Closed-loop rounds that may tighten every step before the encoder gives up.
 MAX_TIGHTENING = 30
+#: Passes, per level, that re-round codes at frames a coarser level's rounding put over the bound.
+MAX_REPAIRS = 3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +66,11 @@ class BoundedSettings:
         max_scale: the largest scale tried (the analytic bound sums worst cases).
         track_factors: then, per track, each factor its step is loosened by while the bound holds
             (one pass a factor; ``()`` skips it).
+        rounding_passes: then, per level, passes that round codes one step toward zero where every
+            point of the frame stays within this fraction of the bound (``()``: plain rounding).
+        rounding_depths: how many of the finest levels are rounded so; the encoder tries each and
+            keeps the smallest file (a coarser level's rounding moves the predictions of every
+            finer one, which can cost more than it saves).
     """
 
     max_error_cm: float
@@ -71,6 +79,8 @@ class BoundedSettings:
     search_steps: int = 7
     max_scale: float = 32.0
     track_factors: tuple[float, ...] = (2.0, 1.41, 1.19)
+    rounding_passes: tuple[float, ...] = (0.8, 0.9, 1.0, 1.0)
+    rounding_depths: tuple[int, ...] = (2, 4, 30)
 
     def __post_init__(self):
         if not (isinstance(self.max_error_cm, (int, float)) and math.isfinite(self.max_error_cm)
@@ -87,6 +97,11 @@ class BoundedSettings:
             raise InvalidSettingsError(f"max_scale must be at least 1, got {self.max_scale!r}")
         if not all(math.isfinite(f) and f > 1 for f in self.track_factors):
             raise InvalidSettingsError(f"track_factors must be numbers above 1, got {self.track_factors!r}")
+        if not all(math.isfinite(f) and 0 < f <= 1 for f in self.rounding_passes):
+            raise InvalidSettingsError(f"rounding_passes must be fractions in (0, 1], got {self.rounding_passes!r}")
+        if not (self.rounding_depths and all(isinstance(d, int) and d >= 0 for d in self.rounding_depths)):
+            raise InvalidSettingsError(f"rounding_depths must be whole numbers >= 0, at least one, got "
+                                       f"{self.rounding_depths!r}")
 
 
 def lever_arms(skeleton: Skeleton, translations: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -196,6 +211,109 @@ class _Tracks:
             coded += [((coarse[:, b], tuple(d[:, b] for d in details)), self._reconstruction(first + b, recon[:, b]))
                       for b in range(count)]
         return coded
+
+    def code_within(self, steps: np.ndarray, passes: tuple[float, ...], depth: int, bound: float,
+                    reference: np.ndarray, skeleton: Skeleton, offsets: np.ndarray | None):
+        """:meth:`code_all`, then at the finest ``depth`` levels (coarse to fine, closed loop) codes
+        rounded toward zero at the frames where every point stays within ``bound`` (file units) of
+        ``reference`` ``(T, M, 3)``: fewer bits for the same promise (see :meth:`_round_toward_zero`).
+        ``offsets`` ``(J, 3)`` are the rest offsets when the file animates translations, else ``None``."""
+        n, levels = len(self.samples[0][0]), self.levels
+        sizes = level_sizes(n, levels)
+        groups = self._groups()
+        values, current, coarse_codes, detail_codes = [], [], [], [[] for _ in groups]
+        for first, count, space in groups:
+            x = np.stack([self.samples[i][0] for i in range(first, first + count)], axis=1)  # (N, B, D)
+            if space == "quaternion":
+                x = quat.make_continuous(quat.normalize(x), axis=0)
+            step = np.asarray(steps[first : first + count], np.float64)[:, None]
+            coarse = x[:: 2**levels]
+            if space == "quaternion":
+                codes, rotvec = quantize(quat.log(coarse), step)
+                coarse = quat.exp(rotvec)
+            else:
+                codes, coarse = quantize(coarse, step)
+            values.append(x)
+            current.append(coarse)
+            coarse_codes.append(codes)
+        for level in range(levels - 1, -1, -1):
+            frames = odd_frames(n, level)
+            preds = [predict(space, c, len(frames)) for c, (_, _, space) in zip(current, groups)]
+            codes = [quantize(log_at(space, p, x[frames]), np.asarray(steps[f : f + c])[:, None])[0]
+                     for p, x, (f, c, space) in zip(preds, values, groups)]
+            if level < depth:
+                self._round_toward_zero(frames, groups, preds, codes, steps, [x[frames] for x in values], passes, bound,
+                                        reference, skeleton, offsets)
+            for g, (first, count, space) in enumerate(groups):
+                step = np.asarray(steps[first : first + count], np.float64)[:, None]
+                current[g] = interleave(current[g], exp_at(space, preds[g], codes[g] * step), sizes[level])
+                detail_codes[g].append(codes[g])
+        coded = []
+        for g, (first, count, _) in enumerate(groups):
+            coded += [((coarse_codes[g][:, b], tuple(d[:, b] for d in detail_codes[g])),
+                       self._reconstruction(first + b, current[g][:, b])) for b in range(count)]
+        return coded
+
+    def _groups(self) -> list[tuple[int, int, str]]:
+        """``(first track, tracks, space)`` of the root, rotation and translation groups present."""
+        j, a = self.joints, len(self.animated)
+        return [g for g in ((0, 1, "euclidean"), (1, j, "quaternion"), (1 + j, a, "euclidean")) if g[1]]
+
+    def _round_toward_zero(self, frames, groups, preds, codes, steps, values, passes, bound, reference, skeleton,
+                           offsets):
+        """Change ``codes`` (per group ``(n, B, 3)``, in place) of one level's ``frames``: first, at
+        frames over ``bound`` (a coarser level's rounding moved the predictions), each code to its
+        other neighbour where that lowers the frame's error; then, pass after pass, each code one
+        step toward zero where every point of the frame stays within ``bound`` times the pass's
+        fraction (leaf tracks first, so that the slack goes to the many small tracks)."""
+        j = self.joints
+
+        def decoded(g, b, candidate):
+            first, _, space = groups[g]
+            return exp_at(space, preds[g][:, b], candidate * steps[first + b])
+
+        rotations = np.stack([self._reconstruction(1 + b, decoded(1, b, codes[1][:, b])) for b in range(j)], axis=1)
+        translations = None
+        if offsets is not None:
+            translations = np.broadcast_to(offsets, (len(frames),) + offsets.shape).copy()
+            for b, a in enumerate(self.animated):
+                translations[:, a] = decoded(2, b, codes[2][:, b])
+        errors = FrameErrors(skeleton, reference[frames], decoded(0, 0, codes[0][:, 0]), rotations, translations)
+
+        def propose(g, b, candidate):
+            track, sample = groups[g][0] + b, decoded(g, b, candidate)
+            if track == 0:
+                return errors.propose_root(sample)
+            if track <= j:
+                return errors.propose_rotation(track - 1, self._reconstruction(track, sample))
+            return errors.propose_translation(self.animated[track - 1 - j], sample)
+
+        def change(g, b, k, candidate, allowed):
+            """Take ``candidate``'s component ``k`` where ``allowed(frame error with it)`` holds."""
+            proposal = propose(g, b, candidate)
+            take = allowed(proposal.frame_error)
+            errors.accept(proposal, take)
+            codes[g][take, b, k] = candidate[take, k]
+
+        order = [(g, b) for g, (_, count, _) in enumerate(groups) for b in range(count)][::-1]
+        for _ in range(MAX_REPAIRS):
+            if not (errors.frame_errors() > bound).any():
+                break
+            for g, b in order:
+                exact = log_at(groups[g][2], preds[g][:, b], values[g][:, b]) / steps[groups[g][0] + b]
+                for k in range(3):
+                    other = codes[g][:, b].copy()
+                    other[:, k] += np.where(exact[:, k] > other[:, k], 1, -1)
+                    now = errors.frame_errors()
+                    change(g, b, k, other, lambda e: (now > bound) & (e < now))
+        for fraction in passes:
+            for g, b in order:
+                for k in range(3):
+                    nonzero = codes[g][:, b, k] != 0
+                    if nonzero.any():
+                        nearer = codes[g][:, b].copy()
+                        nearer[:, k] -= np.sign(nearer[:, k])
+                        change(g, b, k, nearer, lambda e: nonzero & (e <= bound * fraction))
 
     def split(self, reconstructions):
         """``(root (T, 3), rotations (T, J, 4), translations (T, A, 3) or None)``."""
@@ -356,20 +474,41 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
             if e <= bound:
                 steps[i] *= factor
                 coded[i], error = candidate, e
-    # 3. the file, checked with the decoder itself (float32): the promise is on its output
-    for _ in range(MAX_TIGHTENING):
-        codes = [c for c, _ in coded]
-        data = _pack(motion, skeleton, split.animated, levels, steps, codes, settings.max_error_cm, error)
-        measured = max_error_cm(reference, decode_bounded(data))
-        if measured <= bound:
-            break
-        steps *= 0.97
-        coded, error = trial(steps)
-    else:
-        raise _precision_error(settings, reference, s.cm_per_unit)
-    # the header reports what the decoder measured (it does not change the decode)
-    data = _pack(motion, skeleton, split.animated, levels, steps, codes, settings.max_error_cm, measured)
+    # 3. codes rounded toward zero wherever a frame has room under the bound (closed loop, per
+    # frame), at each depth tried; the smallest file that the float32 decoder keeps in bound wins
+    offsets = None if translations is None else np.asarray(skeleton.offsets, np.float64)
+    best = None
+    for depth in sorted({min(d, levels) for d in settings.rounding_depths}):
+        candidate = _checked_file(lambda steps: tracks.code_within(steps, settings.rounding_passes, depth,
+                                                                     bound / s.cm_per_unit, reference, skeleton,
+                                                                     offsets),
+                                  steps.copy(), error_of, bound, reference,
+                                  lambda steps, codes, e: _pack(motion, skeleton, split.animated, levels, steps,
+                                                                codes, settings.max_error_cm, e))
+        if candidate is None:
+            raise _precision_error(settings, reference, s.cm_per_unit)
+        if best is None or len(candidate[0]) < len(best[0]):
+            best = candidate
+    data, steps, measured = best
     return BoundedEncoded(data, settings, measured, float(steps[0] / analytic[0]), trials, time.perf_counter() - start)
+
+
+def _checked_file(code, steps, error_of, bound: float, reference, pack):
+    """``(bytes, steps, measured cm)`` of the file ``code(steps)`` gives, its steps tightened until the
+    decoder itself (float32) keeps every point within ``bound``; ``None`` if they never do.
+
+    ``code(steps)`` returns ``[(codes, reconstruction)]`` per track, ``error_of`` the float64
+    error of reconstructions, ``pack(steps, codes, error cm)`` the file."""
+    for _ in range(MAX_TIGHTENING):
+        coded = code(steps)
+        codes, error = [c for c, _ in coded], error_of([r for _, r in coded])
+        if error <= bound:  # else re-rounding after a moved prediction failed somewhere: tighten
+            measured = max_error_cm(reference, decode_bounded(pack(steps, codes, error)))
+            if measured <= bound:
+                # the header reports what the decoder measured (it does not change the decode)
+                return pack(steps, codes, measured), steps, measured
+        steps = steps * 0.97
+    return None
 
 
 def _precision_error(settings: BoundedSettings, reference: np.ndarray, cm_per_unit: float) -> InvalidMotionError:

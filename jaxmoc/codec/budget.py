@@ -1,0 +1,142 @@
+"""Each frame's error budget, tracked point by point while single tracks change (float64, NumPy).
+
+The error-bounded encoder rounds a quantized coefficient toward zero (one step nearer, so fewer
+bits) wherever every point of that frame stays within the bound. Each frame's decoded pose
+depends only on that frame's own coefficients (the pyramid is closed loop), so the decision is a
+per-frame one; :class:`FrameErrors` answers it without re-running FK: changing one joint's local
+rotation turns the points below it about the joint, changing the root position or a local
+translation moves the points below it by one vector.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .. import quaternions as quat
+from ..kinematics import Kinematics
+from ..skeleton import Skeleton
+
+__all__ = ["FrameErrors", "Proposal"]
+
+
+@dataclasses.dataclass
+class Proposal:
+    """One track changed at every frame: what the points it moves become, before it is accepted.
+
+    Attributes:
+        points: ``(k,)`` indices of the points that move.
+        positions: ``(n, k, 3)`` their new positions; errors: ``(n, k)`` their new errors.
+        frame_error: ``(n,)`` each frame's largest point error with the change.
+        joint: the joint whose local rotation or translation changes (``-1``: the root position).
+        local: ``(n, 4)`` new local rotation, or ``(n, 3)`` new translation or root position.
+        turn: ``(n, 4)`` the global rotation applied below the joint (rotations only).
+    """
+
+    points: np.ndarray
+    positions: np.ndarray
+    errors: np.ndarray
+    frame_error: np.ndarray
+    joint: int
+    local: np.ndarray
+    turn: np.ndarray | None = None
+
+
+class FrameErrors:
+    """Every point's error at ``n`` frames of a decoded motion against its source, updated in place.
+
+    Args:
+        skeleton: the skeleton (joints then End Sites are the points, ``M`` of them).
+        reference: ``(n, M, 3)`` the source's global positions at these frames, file units.
+        root: ``(n, 3)`` decoded root positions; rotations: ``(n, J, 4)`` decoded local rotations as
+            the decoder returns them (reduced to the file's channels).
+        translations: ``(n, J, 3)`` decoded local translations, or ``None`` (the rest offsets).
+    """
+
+    def __init__(self, skeleton: Skeleton, reference: np.ndarray, root: np.ndarray, rotations: np.ndarray,
+                 translations: np.ndarray | None = None):
+        kinematics = Kinematics.from_skeleton(skeleton, np.float64)
+        self.parents = np.asarray(skeleton.parents)
+        self.rotations = np.array(rotations, np.float64)
+        self.translations = None if translations is None else np.array(translations, np.float64)
+        self.root = np.array(root, np.float64)
+        self.globals, joints = kinematics.transforms(self.root, self.rotations, self.translations)
+        self.positions = kinematics.positions(self.root, self.rotations, self.translations)
+        self.reference = np.asarray(reference, np.float64)
+        self.errors = np.linalg.norm(self.positions - self.reference, axis=-1)
+        self._below, self._subtree = _subtrees(skeleton)
+        every = np.arange(self.positions.shape[1])
+        # the points each change leaves in place: a rotation moves what is below its joint, a
+        # translation that and the joint itself
+        self._still_rotated = [np.setdiff1d(every, b) for b in self._below]
+        self._still_translated = [np.setdiff1d(every, np.append(b, a)) for a, b in enumerate(self._below)]
+
+    def frame_errors(self) -> np.ndarray:
+        """``(n,)`` each frame's largest point error, file units."""
+        return self.errors.max(axis=1)
+
+    def _propose(self, points, positions, others, joint, local, turn=None) -> Proposal:
+        errors = np.linalg.norm(positions - self.reference[:, points], axis=-1)
+        frame = errors.max(axis=1) if errors.shape[1] else np.zeros(len(errors))
+        if others.size:
+            frame = np.maximum(frame, self.errors[:, others].max(axis=1))
+        return Proposal(points, positions, errors, frame, joint, local, turn)
+
+    def propose_rotation(self, joint: int, rotation: np.ndarray) -> Proposal:
+        """Joint ``joint``'s local rotation becomes ``rotation`` ``(n, 4)`` (already reduced to the
+        file's channels): the points below it turn about it."""
+        parent = self.parents[joint]
+        step = quat.multiply(rotation, quat.conjugate(self.rotations[:, joint]))
+        if parent >= 0:
+            frame = self.globals[:, parent]
+            step = quat.multiply(quat.multiply(frame, step), quat.conjugate(frame))
+        points = self._below[joint]
+        pivot = self.positions[:, joint, None]
+        moved = pivot + quat.rotate(step[:, None], self.positions[:, points] - pivot)
+        return self._propose(points, moved, self._still_rotated[joint], joint, rotation, step)
+
+    def propose_translation(self, joint: int, translation: np.ndarray) -> Proposal:
+        """Joint ``joint``'s local translation (its offset from its parent) becomes ``translation``."""
+        shift = quat.rotate(self.globals[:, self.parents[joint]], translation - self.translations[:, joint])
+        points = np.concatenate([[joint], self._below[joint]])
+        return self._propose(points, self.positions[:, points] + shift[:, None], self._still_translated[joint], joint,
+                             translation)
+
+    def propose_root(self, position: np.ndarray) -> Proposal:
+        """The root position becomes ``position`` ``(n, 3)``: every point moves with it."""
+        points = np.arange(self.positions.shape[1])
+        return self._propose(points, self.positions + (position - self.root)[:, None], points[:0], -1, position)
+
+    def accept(self, proposal: Proposal, where: np.ndarray) -> None:
+        """Take the change at the frames where ``where`` ``(n,)`` is true."""
+        rows = np.flatnonzero(where)
+        if not rows.size:
+            return
+        points, j = proposal.points, proposal.joint
+        self.positions[np.ix_(rows, points)] = proposal.positions[rows]
+        self.errors[np.ix_(rows, points)] = proposal.errors[rows]
+        if j < 0:
+            self.root[rows] = proposal.local[rows]
+        elif proposal.turn is None:
+            self.translations[rows, j] = proposal.local[rows]
+        else:
+            self.rotations[rows, j] = proposal.local[rows]
+            subtree = self._subtree[j]
+            turned = quat.multiply(proposal.turn[rows, None], self.globals[np.ix_(rows, subtree)])
+            self.globals[np.ix_(rows, subtree)] = turned
+
+
+def _subtrees(skeleton: Skeleton):
+    """Per joint: the points strictly below it, and the joints of its subtree (itself included)."""
+    parents = np.asarray(skeleton.point_parents)
+    m, j = len(parents), skeleton.num_joints
+    below = [[] for _ in range(j)]
+    for p in range(m):
+        a = parents[p]
+        while a >= 0:
+            below[a].append(p)
+            a = parents[a]
+    below = [np.asarray(sorted(b), np.int64) for b in below]
+    subtree = [np.asarray([a] + [p for p in below[a] if p < j], np.int64) for a in range(j)]
+    return below, subtree

@@ -1,0 +1,94 @@
+"""The error-bounded encoder's rounding toward zero: the per-frame error tracker is exact, and the
+rounding spends the bound without breaking it."""
+
+import numpy as np
+import pytest
+
+import jaxmoc
+from jaxmoc import quaternions as quat
+from jaxmoc.codec import BoundedSettings, encode_bounded
+from jaxmoc.codec.budget import FrameErrors
+from jaxmoc.errors import InvalidSettingsError
+from jaxmoc.kinematics import Kinematics, reference_positions
+
+
+@pytest.fixture(scope="module")
+def walk():
+    return jaxmoc.load(jaxmoc.sample_path("walk"))
+
+
+@pytest.mark.parametrize("with_translations", [False, True], ids=["offsets", "animated translations"])
+def test_the_tracker_agrees_with_forward_kinematics_after_any_changes(walk, with_translations):
+    """Random changes of single tracks, each taken at random frames: the tracked positions and errors
+    are those of FK of the changed motion, and each proposal's frame error is what FK would give."""
+    rng = np.random.default_rng(0)
+    s = walk.skeleton
+    frames = np.arange(0, 400, 7)
+    kinematics = Kinematics.from_skeleton(s, np.float64)
+    root = np.asarray(walk.root_positions[frames], np.float64).copy()
+    rotations = np.asarray(walk.rotations[frames], np.float64).copy()
+    translations = None
+    if with_translations:
+        scale = rng.uniform(0.9, 1.1, (len(frames), s.num_joints, 1))
+        translations = np.asarray(s.offsets, np.float64) * scale
+    reference = kinematics.positions(root + rng.normal(size=root.shape), rotations, translations)
+    errors = FrameErrors(s, reference, root, rotations, translations)
+    kinds = ["root", "rotation"] + (["translation"] if with_translations else [])
+    for _ in range(120):
+        kind, joint = kinds[rng.integers(len(kinds))], int(rng.integers(1, s.num_joints))
+        if kind == "root":
+            new = root + rng.normal(size=root.shape)
+            proposal, target = errors.propose_root(new), root
+        elif kind == "rotation":
+            joint = int(rng.integers(0, s.num_joints))
+            new = quat.rplus(rotations[:, joint], rng.normal(scale=0.1, size=(len(frames), 3)))
+            proposal, target = errors.propose_rotation(joint, new), rotations[:, joint]
+        else:
+            new = translations[:, joint] + rng.normal(size=(len(frames), 3))
+            proposal, target = errors.propose_translation(joint, new), translations[:, joint]
+        moved_root, moved_rotations = root.copy(), rotations.copy()
+        moved_translations = None if translations is None else translations.copy()
+        if kind == "root":
+            moved_root = new
+        elif kind == "rotation":
+            moved_rotations[:, joint] = new
+        else:
+            moved_translations[:, joint] = new
+        moved = kinematics.positions(moved_root, moved_rotations, moved_translations)
+        expected = np.linalg.norm(moved - reference, axis=-1).max(axis=1)
+        np.testing.assert_allclose(proposal.frame_error, expected, rtol=0, atol=1e-9)
+        take = rng.random(len(frames)) < 0.5
+        errors.accept(proposal, take)
+        target[take] = new[take]
+    positions = kinematics.positions(root, rotations, translations)
+    np.testing.assert_allclose(errors.positions, positions, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(errors.frame_errors(), np.linalg.norm(positions - reference, axis=-1).max(axis=1),
+                               rtol=0, atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def rounded_and_plain(walk):
+    clip = walk.slice(0, 300)
+    reference = reference_positions(clip)
+    return clip, reference, {
+        name: encode_bounded(clip, BoundedSettings(1.0, **kw), reference=reference)
+        for name, kw in (("plain", {"rounding_passes": ()}), ("rounded", {}), ("finest level", {"rounding_depths": (1,)}))
+    }
+
+
+def test_rounding_toward_zero_makes_smaller_files_that_keep_the_bound(rounded_and_plain):
+    clip, reference, files = rounded_and_plain
+    for name, encoded in files.items():
+        decoded = reference_positions(jaxmoc.decompress(encoded.data))
+        worst = np.sqrt(np.max(np.sum((decoded - reference) ** 2, axis=-1))) * clip.skeleton.cm_per_unit
+        assert worst <= 1.0, name
+    sizes = {name: len(e.data) for name, e in files.items()}
+    assert sizes["rounded"] < 0.9 * sizes["plain"], sizes
+    assert sizes["rounded"] <= sizes["finest level"] < sizes["plain"], sizes  # the depth tried that is smallest wins
+
+
+@pytest.mark.parametrize("change", [{"rounding_passes": (0.0,)}, {"rounding_passes": (1.5,)}, {"rounding_depths": ()},
+                                    {"rounding_depths": (-1,)}, {"rounding_depths": (1.5,)}], ids=str)
+def test_rounding_settings_that_cannot_encode_are_refused(change):
+    with pytest.raises(InvalidSettingsError, match="rounding"):
+        BoundedSettings(1.0, **change)
