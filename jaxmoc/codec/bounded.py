@@ -14,8 +14,18 @@ animated translations through the R^3 pyramid, each quantized closed-loop with a
   never lengthens a tangent error);
 * **closed loop**: the analytic bound adds worst cases that do not happen together, so the encoder
   scales all steps up by the largest factor whose *decoded* motion still keeps every point and
-  frame within ``E`` (a bisection on real decodes, float64 FK against the source), and checks the
-  file it writes with the decoder itself.
+  frame within ``E`` (a bisection on real decodes, float64 FK against the source), then loosens
+  each track's step while the bound holds;
+* **rounding toward zero**: each frame's decoded pose depends only on that frame's own codes, and
+  most frames sit well inside the bound, so level by level (coarse to fine) each code is moved one
+  step nearer zero wherever every point of its frame stays within ``E``
+  (:class:`~jaxmoc.codec.budget.FrameErrors` tracks the points as single tracks change). A rounded
+  coarse sample moves the predictions of the finer levels, so a frame there may start over the
+  bound: its codes first take their other rounding where that lowers the frame's error. Rounding
+  the coarser levels can cost more bits below than it saves, so the encoder tries a few depths and
+  keeps the smallest file;
+* **the promise is checked on the file** the decoder itself (float32) reads back; steps shrink by
+  3 % until it holds.
 """
 
 from __future__ import annotations
@@ -478,10 +488,11 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
     # frame), at each depth tried; the smallest file that the float32 decoder keeps in bound wins
     offsets = None if translations is None else np.asarray(skeleton.offsets, np.float64)
     best = None
-    for depth in sorted({min(d, levels) for d in settings.rounding_depths}):
-        candidate = _checked_file(lambda steps: tracks.code_within(steps, settings.rounding_passes, depth,
-                                                                     bound / s.cm_per_unit, reference, skeleton,
-                                                                     offsets),
+    depths = {min(d, levels) for d in settings.rounding_depths} if settings.rounding_passes else {0}
+    for depth in sorted(depths):
+        candidate = _checked_file(lambda steps, target: tracks.code_within(steps, settings.rounding_passes, depth,
+                                                                             target / s.cm_per_unit, reference,
+                                                                             skeleton, offsets),
                                   steps.copy(), error_of, bound, reference,
                                   lambda steps, codes, e: _pack(motion, skeleton, split.animated, levels, steps,
                                                                 codes, settings.max_error_cm, e))
@@ -494,19 +505,25 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
 
 
 def _checked_file(code, steps, error_of, bound: float, reference, pack):
-    """``(bytes, steps, measured cm)`` of the file ``code(steps)`` gives, its steps tightened until the
-    decoder itself (float32) keeps every point within ``bound``; ``None`` if they never do.
+    """``(bytes, steps, measured cm)`` of the file ``code(steps, target)`` gives, checked with the
+    decoder itself (float32): where it moves a point past ``bound`` the rounding aims lower by twice
+    what float32 added, then (or where the float64 reconstruction is over) all steps tighten;
+    ``None`` if nothing holds.
 
-    ``code(steps)`` returns ``[(codes, reconstruction)]`` per track, ``error_of`` the float64
-    error of reconstructions, ``pack(steps, codes, error cm)`` the file."""
-    for _ in range(MAX_TIGHTENING):
-        coded = code(steps)
+    ``code(steps, target cm)`` returns ``[(codes, reconstruction)]`` per track, ``error_of`` the
+    float64 error (cm) of reconstructions, ``pack(steps, codes, error cm)`` the file."""
+    target = bound
+    for attempt in range(MAX_TIGHTENING):
+        coded = code(steps, target)
         codes, error = [c for c, _ in coded], error_of([r for _, r in coded])
         if error <= bound:  # else re-rounding after a moved prediction failed somewhere: tighten
             measured = max_error_cm(reference, decode_bounded(pack(steps, codes, error)))
             if measured <= bound:
                 # the header reports what the decoder measured (it does not change the decode)
                 return pack(steps, codes, measured), steps, measured
+            if attempt < 3:
+                target = min(target, error) - 2.0 * max(measured - error, DECODE_TOLERANCE_CM)
+                continue
         steps = steps * 0.97
     return None
 
