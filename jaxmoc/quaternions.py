@@ -62,6 +62,8 @@ def identity(shape: tuple[int, ...] = (), dtype=jnp.float32) -> jax.Array:
 def multiply(p: jax.Array, q: jax.Array) -> jax.Array:
     """Hamilton product ``p q`` (apply ``q`` first, then ``p``). Shapes ``(..., 4)``."""
     xp = array_namespace(p, q)
+    if xp is np:  # the same products, written into one array (NumPy's stack costs more than the arithmetic)
+        return _multiply_numpy(np.asarray(p), np.asarray(q))
     pw, px, py, pz = xp.moveaxis(p, -1, 0)
     qw, qx, qy, qz = xp.moveaxis(q, -1, 0)
     return xp.stack(
@@ -73,6 +75,28 @@ def multiply(p: jax.Array, q: jax.Array) -> jax.Array:
         ],
         axis=-1,
     )
+
+
+def _multiply_numpy(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    pw, px, py, pz = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
+    qw, qx, qy, qz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    out = np.empty(np.broadcast_shapes(p.shape, q.shape), np.result_type(p, q))
+    out[..., 0] = pw * qw - px * qx - py * qy - pz * qz
+    out[..., 1] = pw * qx + px * qw + py * qz - pz * qy
+    out[..., 2] = pw * qy - px * qz + py * qw + pz * qx
+    out[..., 3] = pw * qz + px * qy - py * qx + pz * qw
+    return out
+
+
+def _cross_numpy(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` of ``(..., 3)`` arrays, the same products without its axis bookkeeping."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape), np.result_type(a, b))
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
 
 
 def conjugate(q: jax.Array) -> jax.Array:
@@ -95,8 +119,9 @@ def rotate(q: jax.Array, v: jax.Array) -> jax.Array:
     xp = array_namespace(q, v)
     w = q[..., :1]
     u = q[..., 1:]
-    t = 2.0 * xp.cross(u, v)
-    return v + w * t + xp.cross(u, t)
+    cross = _cross_numpy if xp is np else xp.cross
+    t = 2.0 * cross(u, v)
+    return v + w * t + cross(u, t)
 
 
 def _safe_squared_norm(v: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:

@@ -282,21 +282,12 @@ class _Tracks:
             first, _, space = groups[g]
             return exp_at(space, preds[g][:, b], candidate * steps[first + b])
 
-        rotations = np.stack([self._reconstruction(1 + b, decoded(1, b, codes[1][:, b])) for b in range(j)], axis=1)
-        translations = None
-        if offsets is not None:
-            translations = np.broadcast_to(offsets, (len(frames),) + offsets.shape).copy()
-            for b, a in enumerate(self.animated):
-                translations[:, a] = decoded(2, b, codes[2][:, b])
-        errors = FrameErrors(skeleton, reference[frames], decoded(0, 0, codes[0][:, 0]), rotations, translations)
+        errors = self.frame_errors([decoded(g, b, codes[g][:, b]) for g, (_, count, _) in enumerate(groups)
+                                    for b in range(count)], reference[frames], skeleton, offsets, project=True)
 
         def propose(g, b, candidate):
-            track, sample = groups[g][0] + b, decoded(g, b, candidate)
-            if track == 0:
-                return errors.propose_root(sample)
-            if track <= j:
-                return errors.propose_rotation(track - 1, self._reconstruction(track, sample))
-            return errors.propose_translation(self.animated[track - 1 - j], sample)
+            track = groups[g][0] + b
+            return self.propose(errors, track, self._reconstruction(track, decoded(g, b, candidate)))
 
         def change(g, b, k, candidate, allowed):
             """Take ``candidate``'s component ``k`` where ``allowed(frame error with it)`` holds."""
@@ -324,6 +315,29 @@ class _Tracks:
                         nearer = codes[g][:, b].copy()
                         nearer[:, k] -= np.sign(nearer[:, k])
                         change(g, b, k, nearer, lambda e: nonzero & (e <= bound * fraction))
+
+    def frame_errors(self, samples, reference: np.ndarray, skeleton: Skeleton, offsets: np.ndarray | None,
+                     project: bool = False) -> FrameErrors:
+        """A :class:`FrameErrors` of decoded tracks (one ``(n, D)`` array per track, in track order;
+        ``project``: rotations not yet reduced to the file's channels) against ``reference``."""
+        if project:
+            samples = [self._reconstruction(i, x) for i, x in enumerate(samples)]
+        root, rotations, moved = self.split(samples)
+        translations = None
+        if offsets is not None:
+            translations = np.broadcast_to(offsets, (len(root),) + offsets.shape).copy()
+            if self.animated:
+                translations[:, list(self.animated)] = moved
+        return FrameErrors(skeleton, reference, root, rotations, translations)
+
+    def propose(self, errors: FrameErrors, track: int, reconstruction: np.ndarray):
+        """``errors``' proposal for track ``track`` decoded as ``reconstruction`` (reduced to the
+        file's channels)."""
+        if track == 0:
+            return errors.propose_root(reconstruction)
+        if track <= self.joints:
+            return errors.propose_rotation(track - 1, reconstruction)
+        return errors.propose_translation(self.animated[track - 1 - self.joints], reconstruction)
 
     def split(self, reconstructions):
         """``(root (T, 3), rotations (T, J, 4), translations (T, A, 3) or None)``."""
@@ -474,19 +488,21 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
             high = mid
     steps = analytic * scale
     # 2. per track: loosen each step by a factor while the bound still holds (coarse factors first)
+    offsets = None if translations is None else np.asarray(skeleton.offsets, np.float64)
+    errors = tracks.frame_errors([r for _, r in coded], reference, skeleton, offsets)
+    every = np.ones(frames, bool)
     for factor in settings.track_factors:
         for i in range(len(steps)):
             candidate = tracks.code(i, steps[i] * factor)
-            reconstructions = [r for _, r in coded]
-            reconstructions[i] = candidate[1]
-            e = error_of(reconstructions)
+            proposal = tracks.propose(errors, i, candidate[1])
+            e = float(proposal.frame_error.max()) * s.cm_per_unit
             trials.append((float(steps[i] * factor / analytic[i]), e))
             if e <= bound:
+                errors.accept(proposal, every)
                 steps[i] *= factor
                 coded[i], error = candidate, e
     # 3. codes rounded toward zero wherever a frame has room under the bound (closed loop, per
     # frame), at each depth tried; the smallest file that the float32 decoder keeps in bound wins
-    offsets = None if translations is None else np.asarray(skeleton.offsets, np.float64)
     best = None
     depths = {min(d, levels) for d in settings.rounding_depths} if settings.rounding_passes else {0}
     for depth in sorted(depths):
