@@ -21,6 +21,7 @@ Integer streams are zigzag LEB128 varints (``0, -1, 1, -2, ...`` -> ``0, 1, 2, 3
 from __future__ import annotations
 
 import bz2
+import functools
 import lzma
 import struct
 import zlib
@@ -50,6 +51,18 @@ def _compressors():
     }
 
 
+@functools.lru_cache(maxsize=8)
+def _smallest_form(payload: bytes) -> tuple[int, bytes]:
+    """``(method, stored bytes)``: the payload's smallest form (kept for a few payloads, because an
+    encoder that checks a file and then rewrites its header packs the same code section twice)."""
+    method, stored = 0, payload
+    for m, (compress, _) in _compressors().items():
+        candidate = compress(payload)
+        if len(candidate) < len(stored):
+            method, stored = m, candidate
+    return method, stored
+
+
 def pack(sections: list[tuple[bytes, bytes]], version: int = 1) -> bytes:
     """Container bytes of ``[(tag, payload), ...]``; each payload stored in its smallest form."""
     if version not in VERSIONS:
@@ -58,11 +71,7 @@ def pack(sections: list[tuple[bytes, bytes]], version: int = 1) -> bytes:
     for tag, payload in sections:
         if len(tag) != 4:
             raise ValueError("section tags are 4 bytes")
-        method, stored = 0, payload
-        for m, (compress, _) in _compressors().items():
-            candidate = compress(payload)
-            if len(candidate) < len(stored):
-                method, stored = m, candidate
+        method, stored = _smallest_form(bytes(payload))
         out += _SECTION_HEADER.pack(tag, method, len(stored), len(payload)) + stored
     out += struct.pack("<I", zlib.crc32(bytes(out)))
     return bytes(out)

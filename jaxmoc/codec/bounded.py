@@ -184,6 +184,13 @@ def _most_animated_above(skeleton: Skeleton, animated: tuple[int, ...]) -> int:
     return int(count.max())
 
 
+def stored_steps(steps) -> np.ndarray:
+    """Steps as the file stores them, 3 significant digits (the encoder codes with these, so the
+    closed loop measures what the decoder will use; full-precision floats in the header cost about
+    350 bytes a file, a seventh of a file at 10 cm)."""
+    return np.asarray([float(f"{x:.3g}") for x in np.atleast_1d(np.asarray(steps, np.float64))])
+
+
 class _Tracks:
     """Every track of a motion in file order (the root position, each joint's rotation, animated
     translations), coded one at a time so that one track's step can change without the others."""
@@ -202,6 +209,7 @@ class _Tracks:
 
     def code(self, i: int, step: float):
         """``(codes, reconstruction)`` of track ``i`` at ``step`` (closed loop, float64)."""
+        step = float(stored_steps(step)[0])
         samples, space = self.samples[i]
         pyramid, codes = analyze(samples, self.levels, space, coarse_step=step, detail_step=step)
         return codes, self._reconstruction(i, np.asarray(synthesize(pyramid)))
@@ -209,6 +217,7 @@ class _Tracks:
     def code_all(self, steps: np.ndarray):
         """``[(codes, reconstruction)]`` of every track at ``steps`` (one per track), the rotations
         and the translations each analysed as one batch."""
+        steps = stored_steps(steps)
         j, a = self.joints, len(self.animated)
         coded = [self.code(0, steps[0])]
         for first, count, space in ((1, j, "quaternion"), (1 + j, a, "euclidean")):
@@ -228,6 +237,7 @@ class _Tracks:
         rounded toward zero at the frames where every point stays within ``bound`` (file units) of
         ``reference`` ``(T, M, 3)``: fewer bits for the same promise (see :meth:`_round_toward_zero`).
         ``offsets`` ``(J, 3)`` are the rest offsets when the file animates translations, else ``None``."""
+        steps = stored_steps(steps)
         n, levels = len(self.samples[0][0]), self.levels
         sizes = level_sizes(n, levels)
         groups = self._groups()
@@ -564,9 +574,9 @@ def _pack(motion: Motion, skeleton: Skeleton, animated, levels: int, steps: np.n
         "cm_per_unit": skeleton.cm_per_unit,
         "format": skeleton.source_format,
         "bound_cm": bound_cm,
-        "encoder_max_error_cm": measured_cm,
-        "tracks": {"levels": levels, "steps": {"root": float(steps[0]), "rotations": [float(x) for x in steps[1 : 1 + j]],
-                                               "translations": [float(x) for x in steps[1 + j :]]},
+        "encoder_max_error_cm": float(f"{measured_cm:.6g}"),
+        "tracks": {"levels": levels, "steps": {"root": float(stored_steps(steps)[0]), "rotations": [float(x) for x in stored_steps(steps[1 : 1 + j])],
+                                               "translations": [float(x) for x in stored_steps(steps[1 + j :])]},
                    "animated": list(animated), "translations": motion.joint_translations is not None},
     }
     sections = [(b"META", json.dumps(meta, separators=(",", ":")).encode()),
