@@ -78,9 +78,10 @@ class BoundedSettings:
             (one pass a factor; ``()`` skips it).
         rounding_passes: then, per level, passes that round codes one step toward zero where every
             point of the frame stays within this fraction of the bound (``()``: plain rounding).
-        rounding_depths: how many of the finest levels are rounded so; the encoder tries each and
-            keeps the smallest file (a coarser level's rounding moves the predictions of every
-            finer one, which can cost more than it saves).
+        rounding_depths: how many of the finest levels are rounded so; the encoder searches them
+            (from the middle one, while the file shrinks) and keeps the smallest file (a coarser
+            level's rounding moves the predictions of every finer one, which can cost more than it
+            saves: rounding every level never won on our clips).
     """
 
     max_error_cm: float
@@ -90,7 +91,7 @@ class BoundedSettings:
     max_scale: float = 32.0
     track_factors: tuple[float, ...] = (2.0, 1.41, 1.19)
     rounding_passes: tuple[float, ...] = (0.8, 0.9, 1.0, 1.0)
-    rounding_depths: tuple[int, ...] = (2, 4, 30)
+    rounding_depths: tuple[int, ...] = (2, 3, 4)
 
     def __post_init__(self):
         if not (isinstance(self.max_error_cm, (int, float)) and math.isfinite(self.max_error_cm)
@@ -512,45 +513,59 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
                 steps[i] *= factor
                 coded[i], error = candidate, e
     # 3. codes rounded toward zero wherever a frame has room under the bound (closed loop, per
-    # frame), at each depth tried; the smallest file that the float32 decoder keeps in bound wins
-    best = None
-    depths = {min(d, levels) for d in settings.rounding_depths} if settings.rounding_passes else {0}
-    for depth in sorted(depths):
-        candidate = _checked_file(lambda steps, target: tracks.code_within(steps, settings.rounding_passes, depth,
-                                                                             target / s.cm_per_unit, reference,
-                                                                             skeleton, offsets),
-                                  steps.copy(), error_of, bound, reference,
-                                  lambda steps, codes, e: _pack(motion, skeleton, split.animated, levels, steps,
-                                                                codes, settings.max_error_cm, e))
-        if candidate is None:
-            raise _precision_error(settings, reference, s.cm_per_unit)
-        if best is None or len(candidate[0]) < len(best[0]):
-            best = candidate
-    data, steps, measured = best
+    # frame), at each depth tried, aiming a little inside the bound for float32's sake
+    def rounded(depth, steps, target):
+        return tracks.code_within(steps, settings.rounding_passes, depth, target / s.cm_per_unit, reference, skeleton,
+                                  offsets)
+
+    def pack(steps, codes, error):
+        return _pack(motion, skeleton, split.animated, levels, steps, codes, settings.max_error_cm, error)
+
+    target = max(bound - 2.0 * DECODE_TOLERANCE_CM, 0.5 * bound)
+    depths = sorted({min(d, levels) for d in settings.rounding_depths} if settings.rounding_passes else {0})
+    tried = {}
+
+    def size(i):
+        if i not in tried:
+            coded = rounded(depths[i], steps, target)
+            tried[i] = (len(pack(steps, [c for c, _ in coded], 0.0)), coded)
+        return tried[i][0]
+
+    # the size is about unimodal in the depth: from the middle one, step while the file shrinks
+    best = len(depths) // 2
+    for direction in (1, -1):
+        while 0 <= best + direction < len(depths) and size(best + direction) < size(best):
+            best += direction
+    depth, coded = depths[best], tried[best][1]
+    # 4. the smallest, checked with the decoder itself (float32): the promise is on its output
+    checked = _checked_file(lambda steps, target: rounded(depth, steps, target), steps.copy(), target, coded, error_of,
+                            bound, reference, pack)
+    if checked is None:
+        raise _precision_error(settings, reference, s.cm_per_unit)
+    data, steps, measured = checked
     return BoundedEncoded(data, settings, measured, float(steps[0] / analytic[0]), trials, time.perf_counter() - start)
 
 
-def _checked_file(code, steps, error_of, bound: float, reference, pack):
-    """``(bytes, steps, measured cm)`` of the file ``code(steps, target)`` gives, checked with the
-    decoder itself (float32): where it moves a point past ``bound`` the rounding aims lower by twice
-    what float32 added, then (or where the float64 reconstruction is over) all steps tighten;
-    ``None`` if nothing holds.
+def _checked_file(code, steps, target: float, coded, error_of, bound: float, reference, pack):
+    """``(bytes, steps, measured cm)`` of the file of ``coded`` (``code(steps, target)``'s
+    ``[(codes, reconstruction)]`` per track), checked with the decoder itself (float32): where it
+    moves a point past ``bound`` the rounding aims lower by twice what float32 added, then (or where
+    the float64 reconstruction is over) all steps tighten; ``None`` if nothing holds.
 
-    ``code(steps, target cm)`` returns ``[(codes, reconstruction)]`` per track, ``error_of`` the
-    float64 error (cm) of reconstructions, ``pack(steps, codes, error cm)`` the file."""
-    target = bound
+    ``error_of`` gives the float64 error (cm) of reconstructions, ``pack(steps, codes, error cm)``
+    the file."""
     for attempt in range(MAX_TIGHTENING):
-        coded = code(steps, target)
         codes, error = [c for c, _ in coded], error_of([r for _, r in coded])
         if error <= bound:  # else re-rounding after a moved prediction failed somewhere: tighten
             measured = max_error_cm(reference, decode_bounded(pack(steps, codes, error)))
             if measured <= bound:
                 # the header reports what the decoder measured (it does not change the decode)
                 return pack(steps, codes, measured), steps, measured
-            if attempt < 3:
-                target = min(target, error) - 2.0 * max(measured - error, DECODE_TOLERANCE_CM)
-                continue
-        steps = steps * 0.97
+        if error <= bound and attempt < 3:
+            target = min(target, error) - 2.0 * max(measured - error, DECODE_TOLERANCE_CM)
+        else:
+            steps = steps * 0.97
+        coded = code(steps, target)
     return None
 
 
