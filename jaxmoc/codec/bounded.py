@@ -533,6 +533,7 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
 
     # the size is about unimodal in the depth: from the middle one, step while the file shrinks
     best = len(depths) // 2
+    size(best)
     for direction in (1, -1):
         while 0 <= best + direction < len(depths) and size(best + direction) < size(best):
             best += direction
