@@ -503,8 +503,10 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
     errors = tracks.frame_errors([r for _, r in coded], reference, skeleton, offsets)
     every = np.ones(frames, bool)
     for factor in settings.track_factors:
-        for i in range(len(steps)):
-            candidate = tracks.code(i, steps[i] * factor)
+        # every track's pyramid is its own, so all candidates of a round come from one batched
+        # analysis; taking them is sequential (each taken one spends some of the bound)
+        candidates = tracks.code_all(steps * factor)
+        for i, candidate in enumerate(candidates):
             proposal = tracks.propose(errors, i, candidate[1])
             e = float(proposal.frame_error.max()) * s.cm_per_unit
             trials.append((float(steps[i] * factor / analytic[i]), e))
