@@ -19,8 +19,9 @@ def walk():
 
 @pytest.mark.parametrize("with_translations", [False, True], ids=["offsets", "animated translations"])
 def test_the_tracker_agrees_with_forward_kinematics_after_any_changes(walk, with_translations):
-    """Random changes of single tracks, each taken at random frames: the tracked positions and errors
-    are those of FK of the changed motion, and each proposal's frame error is what FK would give."""
+    """Random changes of single tracks (proposed at every frame or at some), each taken at random
+    frames: the tracked positions and errors are those of FK of the changed motion, and each
+    proposal's frame error is what FK would give."""
     rng = np.random.default_rng(0)
     s = walk.skeleton
     frames = np.arange(0, 400, 7)
@@ -36,16 +37,18 @@ def test_the_tracker_agrees_with_forward_kinematics_after_any_changes(walk, with
     kinds = ["root", "rotation"] + (["translation"] if with_translations else [])
     for _ in range(120):
         kind, joint = kinds[rng.integers(len(kinds))], int(rng.integers(1, s.num_joints))
+        rows = None if rng.random() < 0.5 else np.flatnonzero(rng.random(len(frames)) < 0.5)  # some frames only
+        at = np.arange(len(frames)) if rows is None else rows
         if kind == "root":
             new = root + rng.normal(size=root.shape)
-            proposal, target = errors.propose_root(new), root
+            proposal, target = errors.propose_root(new[at], rows), root
         elif kind == "rotation":
             joint = int(rng.integers(0, s.num_joints))
             new = quat.rplus(rotations[:, joint], rng.normal(scale=0.1, size=(len(frames), 3)))
-            proposal, target = errors.propose_rotation(joint, new), rotations[:, joint]
+            proposal, target = errors.propose_rotation(joint, new[at], rows), rotations[:, joint]
         else:
             new = translations[:, joint] + rng.normal(size=(len(frames), 3))
-            proposal, target = errors.propose_translation(joint, new), translations[:, joint]
+            proposal, target = errors.propose_translation(joint, new[at], rows), translations[:, joint]
         moved_root, moved_rotations = root.copy(), rotations.copy()
         moved_translations = None if translations is None else translations.copy()
         if kind == "root":
@@ -55,11 +58,11 @@ def test_the_tracker_agrees_with_forward_kinematics_after_any_changes(walk, with
         else:
             moved_translations[:, joint] = new
         moved = kinematics.positions(moved_root, moved_rotations, moved_translations)
-        expected = np.linalg.norm(moved - reference, axis=-1).max(axis=1)
+        expected = np.linalg.norm(moved - reference, axis=-1).max(axis=1)[at]
         np.testing.assert_allclose(proposal.frame_error, expected, rtol=0, atol=1e-9)
-        take = rng.random(len(frames)) < 0.5
+        take = rng.random(len(at)) < 0.5
         errors.accept(proposal, take)
-        target[take] = new[take]
+        target[at[take]] = new[at[take]]
     positions = kinematics.positions(root, rotations, translations)
     np.testing.assert_allclose(errors.positions, positions, rtol=0, atol=1e-9)
     np.testing.assert_allclose(errors.frame_errors(), np.linalg.norm(positions - reference, axis=-1).max(axis=1),

@@ -287,45 +287,42 @@ class _Tracks:
         other neighbour where that lowers the frame's error; then, pass after pass, each code one
         step toward zero where every point of the frame stays within ``bound`` times the pass's
         fraction (leaf tracks first, so that the slack goes to the many small tracks)."""
-        j = self.joints
-
-        def decoded(g, b, candidate):
+        def decoded(g, b, candidate, rows=slice(None)):
             first, _, space = groups[g]
-            return exp_at(space, preds[g][:, b], candidate * steps[first + b])
+            return exp_at(space, preds[g][rows, b], candidate * steps[first + b])
 
         errors = self.frame_errors([decoded(g, b, codes[g][:, b]) for g, (_, count, _) in enumerate(groups)
                                     for b in range(count)], reference[frames], skeleton, offsets, project=True)
 
-        def propose(g, b, candidate):
+        def change(g, b, k, rows, candidate, allowed):
+            """At frames ``rows``, take ``candidate``'s (a row a frame) component ``k`` where
+            ``allowed(frame error with it)`` holds."""
             track = groups[g][0] + b
-            return self.propose(errors, track, self._reconstruction(track, decoded(g, b, candidate)))
-
-        def change(g, b, k, candidate, allowed):
-            """Take ``candidate``'s component ``k`` where ``allowed(frame error with it)`` holds."""
-            proposal = propose(g, b, candidate)
+            proposal = self.propose(errors, track, self._reconstruction(track, decoded(g, b, candidate, rows)), rows)
             take = allowed(proposal.frame_error)
             errors.accept(proposal, take)
-            codes[g][take, b, k] = candidate[take, k]
+            codes[g][rows[take], b, k] = candidate[take, k]
 
         order = [(g, b) for g, (_, count, _) in enumerate(groups) for b in range(count)][::-1]
         for _ in range(MAX_REPAIRS):
-            if not (errors.frame_errors() > bound).any():
+            over = np.flatnonzero(errors.frame_errors() > bound)
+            if not over.size:
                 break
             for g, b in order:
-                exact = log_at(groups[g][2], preds[g][:, b], values[g][:, b]) / steps[groups[g][0] + b]
+                exact = log_at(groups[g][2], preds[g][over, b], values[g][over, b]) / steps[groups[g][0] + b]
                 for k in range(3):
-                    other = codes[g][:, b].copy()
+                    other = codes[g][over, b].copy()
                     other[:, k] += np.where(exact[:, k] > other[:, k], 1, -1)
-                    now = errors.frame_errors()
-                    change(g, b, k, other, lambda e: (now > bound) & (e < now))
+                    now = errors.frame_errors()[over]
+                    change(g, b, k, over, other, lambda e: (now > bound) & (e < now))
         for fraction in passes:
             for g, b in order:
                 for k in range(3):
-                    nonzero = codes[g][:, b, k] != 0
-                    if nonzero.any():
-                        nearer = codes[g][:, b].copy()
+                    rows = np.flatnonzero(codes[g][:, b, k])
+                    if rows.size:
+                        nearer = codes[g][rows, b].copy()
                         nearer[:, k] -= np.sign(nearer[:, k])
-                        change(g, b, k, nearer, lambda e: nonzero & (e <= bound * fraction))
+                        change(g, b, k, rows, nearer, lambda e: e <= bound * fraction)
 
     def frame_errors(self, samples, reference: np.ndarray, skeleton: Skeleton, offsets: np.ndarray | None,
                      project: bool = False) -> FrameErrors:
@@ -341,14 +338,14 @@ class _Tracks:
                 translations[:, list(self.animated)] = moved
         return FrameErrors(skeleton, reference, root, rotations, translations)
 
-    def propose(self, errors: FrameErrors, track: int, reconstruction: np.ndarray):
+    def propose(self, errors: FrameErrors, track: int, reconstruction: np.ndarray, rows=None):
         """``errors``' proposal for track ``track`` decoded as ``reconstruction`` (reduced to the
-        file's channels)."""
+        file's channels) at frames ``rows`` (default: all)."""
         if track == 0:
-            return errors.propose_root(reconstruction)
+            return errors.propose_root(reconstruction, rows)
         if track <= self.joints:
-            return errors.propose_rotation(track - 1, reconstruction)
-        return errors.propose_translation(self.animated[track - 1 - self.joints], reconstruction)
+            return errors.propose_rotation(track - 1, reconstruction, rows)
+        return errors.propose_translation(self.animated[track - 1 - self.joints], reconstruction, rows)
 
     def split(self, reconstructions):
         """``(root (T, 3), rotations (T, J, 4), translations (T, A, 3) or None)``."""

@@ -32,6 +32,8 @@ class Proposal:
         joint: the joint whose local rotation or translation changes (``-1``: the root position).
         local: ``(n, 4)`` new local rotation, or ``(n, 3)`` new translation or root position.
         turn: ``(n, 4)`` the global rotation applied below the joint (rotations only).
+        rows: the frames proposed, as indices into the tracker's ``n`` frames (``None``: all of
+            them); every array above has one row per proposed frame.
     """
 
     points: np.ndarray
@@ -41,6 +43,7 @@ class Proposal:
     joint: int
     local: np.ndarray
     turn: np.ndarray | None = None
+    rows: np.ndarray | None = None
 
 
 class FrameErrors:
@@ -76,54 +79,62 @@ class FrameErrors:
         """``(n,)`` each frame's largest point error, file units."""
         return self.errors.max(axis=1)
 
-    def _propose(self, points, positions, others, joint, local, turn=None) -> Proposal:
-        errors = np.linalg.norm(positions - self.reference[:, points], axis=-1)
+    def _propose(self, rows, points, positions, others, joint, local, turn=None) -> Proposal:
+        at = slice(None) if rows is None else rows
+        errors = np.linalg.norm(positions - self.reference[at][:, points], axis=-1)
         frame = errors.max(axis=1) if errors.shape[1] else np.zeros(len(errors))
         if others.size:
-            frame = np.maximum(frame, self.errors[:, others].max(axis=1))
-        return Proposal(points, positions, errors, frame, joint, local, turn)
+            frame = np.maximum(frame, self.errors[at][:, others].max(axis=1))
+        return Proposal(points, positions, errors, frame, joint, local, turn, rows)
 
-    def propose_rotation(self, joint: int, rotation: np.ndarray) -> Proposal:
+    def propose_rotation(self, joint: int, rotation: np.ndarray, rows: np.ndarray | None = None) -> Proposal:
         """Joint ``joint``'s local rotation becomes ``rotation`` ``(n, 4)`` (already reduced to the
-        file's channels): the points below it turn about it."""
+        file's channels) at frames ``rows`` (default all; then ``rotation`` has a row for each):
+        the points below it turn about it."""
+        at = slice(None) if rows is None else rows
         parent = self.parents[joint]
-        step = quat.multiply(rotation, quat.conjugate(self.rotations[:, joint]))
+        step = quat.multiply(rotation, quat.conjugate(self.rotations[at, joint]))
         if parent >= 0:
-            frame = self.globals[:, parent]
+            frame = self.globals[at, parent]
             step = quat.multiply(quat.multiply(frame, step), quat.conjugate(frame))
         points = self._below[joint]
-        pivot = self.positions[:, joint, None]
-        moved = pivot + quat.rotate(step[:, None], self.positions[:, points] - pivot)
-        return self._propose(points, moved, self._still_rotated[joint], joint, rotation, step)
+        positions = self.positions[at]
+        pivot = positions[:, joint, None]
+        moved = pivot + quat.rotate(step[:, None], positions[:, points] - pivot)
+        return self._propose(rows, points, moved, self._still_rotated[joint], joint, rotation, step)
 
-    def propose_translation(self, joint: int, translation: np.ndarray) -> Proposal:
+    def propose_translation(self, joint: int, translation: np.ndarray, rows: np.ndarray | None = None) -> Proposal:
         """Joint ``joint``'s local translation (its offset from its parent) becomes ``translation``."""
-        shift = quat.rotate(self.globals[:, self.parents[joint]], translation - self.translations[:, joint])
+        at = slice(None) if rows is None else rows
+        shift = quat.rotate(self.globals[at, self.parents[joint]], translation - self.translations[at, joint])
         points = np.concatenate([[joint], self._below[joint]])
-        return self._propose(points, self.positions[:, points] + shift[:, None], self._still_translated[joint], joint,
-                             translation)
+        return self._propose(rows, points, self.positions[at][:, points] + shift[:, None],
+                             self._still_translated[joint], joint, translation)
 
-    def propose_root(self, position: np.ndarray) -> Proposal:
+    def propose_root(self, position: np.ndarray, rows: np.ndarray | None = None) -> Proposal:
         """The root position becomes ``position`` ``(n, 3)``: every point moves with it."""
+        at = slice(None) if rows is None else rows
         points = np.arange(self.positions.shape[1])
-        return self._propose(points, self.positions + (position - self.root)[:, None], points[:0], -1, position)
+        return self._propose(rows, points, self.positions[at] + (position - self.root[at])[:, None], points[:0], -1,
+                             position)
 
     def accept(self, proposal: Proposal, where: np.ndarray) -> None:
-        """Take the change at the frames where ``where`` ``(n,)`` is true."""
-        rows = np.flatnonzero(where)
-        if not rows.size:
+        """Take the change at the proposed frames where ``where`` (one flag a proposed frame) is true."""
+        taken = np.flatnonzero(where)
+        if not taken.size:
             return
+        rows = taken if proposal.rows is None else np.asarray(proposal.rows)[taken]
         points, j = proposal.points, proposal.joint
-        self.positions[np.ix_(rows, points)] = proposal.positions[rows]
-        self.errors[np.ix_(rows, points)] = proposal.errors[rows]
+        self.positions[np.ix_(rows, points)] = proposal.positions[taken]
+        self.errors[np.ix_(rows, points)] = proposal.errors[taken]
         if j < 0:
-            self.root[rows] = proposal.local[rows]
+            self.root[rows] = proposal.local[taken]
         elif proposal.turn is None:
-            self.translations[rows, j] = proposal.local[rows]
+            self.translations[rows, j] = proposal.local[taken]
         else:
-            self.rotations[rows, j] = proposal.local[rows]
+            self.rotations[rows, j] = proposal.local[taken]
             subtree = self._subtree[j]
-            turned = quat.multiply(proposal.turn[rows, None], self.globals[np.ix_(rows, subtree)])
+            turned = quat.multiply(proposal.turn[taken, None], self.globals[np.ix_(rows, subtree)])
             self.globals[np.ix_(rows, subtree)] = turned
 
 
