@@ -561,6 +561,8 @@ def _checked_file(code, steps, target: float, coded, error_of, bound: float, ref
             if measured <= bound:
                 # the header reports what the decoder measured (it does not change the decode)
                 return pack(steps, codes, measured), steps, measured
+        if error <= bound and measured - error >= 0.5 * bound:
+            return None  # float32 alone moves points by half the bound: no step can fix that
         if error <= bound and attempt < 3:
             target = min(target, error) - 2.0 * max(measured - error, DECODE_TOLERANCE_CM)
         else:
