@@ -51,10 +51,22 @@ def _compressors():
     }
 
 
-@functools.lru_cache(maxsize=8)
+#: Payloads up to this size keep their smallest form for the next pack (an encoder that checks a
+#: file and then rewrites its header packs the same code section twice); larger ones are not kept.
+_REMEMBERED_PAYLOAD = 1 << 22
+
+
 def _smallest_form(payload: bytes) -> tuple[int, bytes]:
-    """``(method, stored bytes)``: the payload's smallest form (kept for a few payloads, because an
-    encoder that checks a file and then rewrites its header packs the same code section twice)."""
+    """``(method, stored bytes)``: the payload's smallest form."""
+    return _remembered_form(payload) if len(payload) <= _REMEMBERED_PAYLOAD else _compressed_form(payload)
+
+
+@functools.lru_cache(maxsize=8)
+def _remembered_form(payload: bytes) -> tuple[int, bytes]:
+    return _compressed_form(payload)
+
+
+def _compressed_form(payload: bytes) -> tuple[int, bytes]:
     method, stored = 0, payload
     for m, (compress, _) in _compressors().items():
         candidate = compress(payload)

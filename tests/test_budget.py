@@ -6,7 +6,8 @@ import pytest
 
 import jaxmoc
 from jaxmoc import quaternions as quat
-from jaxmoc.codec import BoundedSettings, encode_bounded
+from jaxmoc.codec import BoundedSettings, encode_bounded, read_sections
+from jaxmoc.codec.bounded import stored_steps
 from jaxmoc.codec.budget import FrameErrors
 from jaxmoc.errors import InvalidSettingsError
 from jaxmoc.kinematics import Kinematics, reference_positions
@@ -75,7 +76,8 @@ def rounded_and_plain(walk):
     reference = reference_positions(clip)
     return clip, reference, {
         name: encode_bounded(clip, BoundedSettings(1.0, **kw), reference=reference)
-        for name, kw in (("plain", {"rounding_passes": ()}), ("rounded", {}), ("finest level", {"rounding_depths": (1,)}))
+        for name, kw in (("plain", {"rounding_passes": ()}), ("rounded", {}), ("depth 2", {"rounding_depths": (2,)}),
+                         ("depth 3", {"rounding_depths": (3,)}), ("depth 4", {"rounding_depths": (4,)}))
     }
 
 
@@ -87,7 +89,19 @@ def test_rounding_toward_zero_makes_smaller_files_that_keep_the_bound(rounded_an
         assert worst <= 1.0, name
     sizes = {name: len(e.data) for name, e in files.items()}
     assert sizes["rounded"] < 0.9 * sizes["plain"], sizes
-    assert sizes["rounded"] <= sizes["finest level"] < sizes["plain"], sizes  # the depth tried that is smallest wins
+    # the depth search keeps the smallest of the depths it may try (the sizes here are unimodal in depth)
+    assert sizes["rounded"] == min(sizes[f"depth {d}"] for d in (2, 3, 4)), sizes
+
+
+def test_the_header_holds_the_steps_the_codes_were_made_with(rounded_and_plain):
+    """The steps in the file are the 3-significant-digit steps the encoder quantized with, so the
+    encoder's closed loop measured what the decoder computes."""
+    clip, reference, files = rounded_and_plain
+    meta = read_sections(files["rounded"].data)[1]
+    steps = meta["tracks"]["steps"]
+    every = [steps["root"], *steps["rotations"], *steps["translations"]]
+    assert every == [float(f"{x:.3g}") for x in every]
+    np.testing.assert_array_equal(stored_steps(every), every)
 
 
 @pytest.mark.parametrize("change", [{"rounding_passes": (0.0,)}, {"rounding_passes": (1.5,)}, {"rounding_depths": ()},

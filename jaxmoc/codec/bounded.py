@@ -24,8 +24,9 @@ animated translations through the R^3 pyramid, each quantized closed-loop with a
   bound: its codes first take their other rounding where that lowers the frame's error. Rounding
   the coarser levels can cost more bits below than it saves, so the encoder tries a few depths and
   keeps the smallest file;
-* **the promise is checked on the file** the decoder itself (float32) reads back; steps shrink by
-  3 % until it holds.
+* **the promise is checked on the file** the decoder itself (float32) reads back; where float32
+  moved a point past the bound, the rounding aims lower by twice what it added (up to three times),
+  then all steps shrink by 3 % until it holds.
 """
 
 from __future__ import annotations
@@ -42,7 +43,8 @@ from .. import quaternions as quat
 from ..bitstream import decode_varints, encode_varints, pack
 from ..errors import InvalidMotionError, InvalidSettingsError, JmocFormatError
 from ..kinematics import Kinematics, reference_positions
-from ..pyramid import analyze, exp_at, interleave, level_sizes, log_at, max_levels, odd_frames, predict, quantize, synthesize
+from ..pyramid import (analyze, exp_at, interleave, level_sizes, log_at, max_levels, odd_frames, predict, quantize,
+                       synthesize)
 from ..skeleton import Motion, Skeleton
 from .budget import FrameErrors
 from .header import (LIMITS, MAX_COORDINATE, check_limits, parse_skeleton_text, read_sections, read_skeleton,
@@ -110,7 +112,8 @@ class BoundedSettings:
             raise InvalidSettingsError(f"track_factors must be numbers above 1, got {self.track_factors!r}")
         if not all(math.isfinite(f) and 0 < f <= 1 for f in self.rounding_passes):
             raise InvalidSettingsError(f"rounding_passes must be fractions in (0, 1], got {self.rounding_passes!r}")
-        if not (self.rounding_depths and all(isinstance(d, int) and d >= 0 for d in self.rounding_depths)):
+        if not (self.rounding_depths and all(isinstance(d, int) and not isinstance(d, bool) and d >= 0
+                                             for d in self.rounding_depths)):
             raise InvalidSettingsError(f"rounding_depths must be whole numbers >= 0, at least one, got "
                                        f"{self.rounding_depths!r}")
 
@@ -219,11 +222,8 @@ class _Tracks:
         """``[(codes, reconstruction)]`` of every track at ``steps`` (one per track), the rotations
         and the translations each analysed as one batch."""
         steps = stored_steps(steps)
-        j, a = self.joints, len(self.animated)
         coded = [self.code(0, steps[0])]
-        for first, count, space in ((1, j, "quaternion"), (1 + j, a, "euclidean")):
-            if not count:
-                continue
+        for first, count, space in self._groups()[1:]:
             samples = np.stack([self.samples[i][0] for i in range(first, first + count)], axis=1)  # (N, B, D)
             step = np.asarray(steps[first : first + count], np.float64)[:, None]
             pyramid, (coarse, details) = analyze(samples, self.levels, space, coarse_step=step, detail_step=step)
@@ -291,7 +291,7 @@ class _Tracks:
             first, _, space = groups[g]
             return exp_at(space, preds[g][rows, b], candidate * steps[first + b])
 
-        errors = self.frame_errors([decoded(g, b, codes[g][:, b]) for g, (_, count, _) in enumerate(groups)
+        errors = self.tracker([decoded(g, b, codes[g][:, b]) for g, (_, count, _) in enumerate(groups)
                                     for b in range(count)], reference[frames], skeleton, offsets, project=True)
 
         def change(g, b, k, rows, candidate, allowed):
@@ -324,7 +324,7 @@ class _Tracks:
                         nearer[:, k] -= np.sign(nearer[:, k])
                         change(g, b, k, rows, nearer, lambda e: e <= bound * fraction)
 
-    def frame_errors(self, samples, reference: np.ndarray, skeleton: Skeleton, offsets: np.ndarray | None,
+    def tracker(self, samples, reference: np.ndarray, skeleton: Skeleton, offsets: np.ndarray | None,
                      project: bool = False) -> FrameErrors:
         """A :class:`FrameErrors` of decoded tracks (one ``(n, D)`` array per track, in track order;
         ``project``: rotations not yet reduced to the file's channels) against ``reference``."""
@@ -446,7 +446,8 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
     levels = min(default_levels(frames) if settings.levels is None else settings.levels, max_levels(frames))
     norms = np.linalg.norm(motion.rotations, axis=-1)
     if np.abs(norms - 1).max() > 1e-6:
-        raise InvalidMotionError(f"rotations must be unit quaternions (a norm is {norms.flat[np.abs(norms - 1).argmax()]:.6g})")
+        worst = norms.flat[np.abs(norms - 1).argmax()]
+        raise InvalidMotionError(f"rotations must be unit quaternions (a norm is {worst:.6g})")
     reference = reference_positions(motion) if reference is None else np.asarray(reference, np.float64)
     bound = settings.max_error_cm - DECODE_TOLERANCE_CM  # what the encoder aims at: the promise less a margin
     # the loop measures on the skeleton as the decoder will read it back (text rounds the offsets)
@@ -497,7 +498,7 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
     steps = analytic * scale
     # 2. per track: loosen each step by a factor while the bound still holds (coarse factors first)
     offsets = None if translations is None else np.asarray(skeleton.offsets, np.float64)
-    errors = tracks.frame_errors([r for _, r in coded], reference, skeleton, offsets)
+    errors = tracks.tracker([r for _, r in coded], reference, skeleton, offsets)
     every = np.ones(frames, bool)
     for factor in settings.track_factors:
         # every track's pyramid is its own, so all candidates of a round come from one batched
@@ -510,7 +511,7 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
             if e <= bound:
                 errors.accept(proposal, every)
                 steps[i] *= factor
-                coded[i], error = candidate, e
+                coded[i] = candidate
     # 3. codes rounded toward zero wherever a frame has room under the bound (closed loop, per
     # frame), at each depth tried, aiming a little inside the bound for float32's sake
     def rounded(depth, steps, target):
@@ -525,9 +526,11 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
     tried = {}
 
     def size(i):
+        """Bytes of the file rounded at ``depths[i]`` (infinite where its repair left a frame over)."""
         if i not in tried:
             coded = rounded(depths[i], steps, target)
-            tried[i] = (len(pack(steps, [c for c, _ in coded], 0.0)), coded)
+            over = error_of([r for _, r in coded]) > bound
+            tried[i] = (math.inf if over else len(pack(steps, [c for c, _ in coded], 0.0)), coded)
         return tried[i][0]
 
     # the size is about unimodal in the depth: from the middle one, step while the file shrinks
@@ -564,7 +567,7 @@ def _checked_file(code, steps, target: float, coded, error_of, bound: float, ref
         if error <= bound and measured - error >= 0.5 * bound:
             return None  # float32 alone moves points by half the bound: no step can fix that
         if error <= bound and attempt < 3:
-            target = min(target, error) - 2.0 * max(measured - error, DECODE_TOLERANCE_CM)
+            target = max(min(target, error) - 2.0 * max(measured - error, DECODE_TOLERANCE_CM), 0.5 * bound)
         else:
             steps = steps * 0.97
         coded = code(steps, target)
@@ -592,8 +595,10 @@ def _pack(motion: Motion, skeleton: Skeleton, animated, levels: int, steps: np.n
         "format": skeleton.source_format,
         "bound_cm": bound_cm,
         "encoder_max_error_cm": float(f"{measured_cm:.6g}"),
-        "tracks": {"levels": levels, "steps": {"root": float(stored_steps(steps)[0]), "rotations": [float(x) for x in stored_steps(steps[1 : 1 + j])],
-                                               "translations": [float(x) for x in stored_steps(steps[1 + j :])]},
+        "tracks": {"levels": levels,
+                   "steps": {"root": float(stored_steps(steps)[0]),
+                             "rotations": [float(x) for x in stored_steps(steps[1 : 1 + j])],
+                             "translations": [float(x) for x in stored_steps(steps[1 + j :])]},
                    "animated": list(animated), "translations": motion.joint_translations is not None},
     }
     sections = [(b"META", json.dumps(meta, separators=(",", ":")).encode()),

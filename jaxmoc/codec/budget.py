@@ -23,7 +23,8 @@ __all__ = ["FrameErrors", "Proposal"]
 
 @dataclasses.dataclass
 class Proposal:
-    """One track changed at every frame: what the points it moves become, before it is accepted.
+    """One track changed at some frames (``rows``) or all: what the points it moves become, before
+    it is accepted.
 
     Attributes:
         points: ``(k,)`` indices of the points that move.
@@ -64,7 +65,7 @@ class FrameErrors:
         self.rotations = np.array(rotations, np.float64)
         self.translations = None if translations is None else np.array(translations, np.float64)
         self.root = np.array(root, np.float64)
-        self.globals, joints = kinematics.transforms(self.root, self.rotations, self.translations)
+        self.globals, _ = kinematics.transforms(self.root, self.rotations, self.translations)
         self.positions = kinematics.positions(self.root, self.rotations, self.translations)
         self.reference = np.asarray(reference, np.float64)
         self.errors = np.linalg.norm(self.positions - self.reference, axis=-1)
@@ -80,6 +81,8 @@ class FrameErrors:
         return self.errors.max(axis=1)
 
     def _propose(self, rows, points, positions, others, joint, local, turn=None) -> Proposal:
+        """The proposal whose ``points`` move to ``positions`` at ``rows``; ``others`` are the points
+        it leaves in place (their errors count in each frame's largest)."""
         at = slice(None) if rows is None else rows
         errors = np.linalg.norm(positions - self.reference[at][:, points], axis=-1)
         frame = errors.max(axis=1) if errors.shape[1] else np.zeros(len(errors))
