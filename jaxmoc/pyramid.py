@@ -34,7 +34,7 @@ from . import quaternions as quat
 from .errors import InvalidMotionError
 
 __all__ = ["Pyramid", "analyze", "synthesize", "max_levels", "level_sizes", "drop_finest", "from_codes", "Space",
-           "predict", "log_at", "exp_at", "interleave", "quantize", "odd_frames"]
+           "predict", "log_at", "exp_at", "interleave", "quantize", "odd_frames", "prepare", "quantize_coarsest"]
 
 Space = Literal["euclidean", "quaternion"]
 
@@ -141,6 +141,24 @@ def quantize(x, step):
     return codes.astype(np.int64 if xp is np else xp.int32), codes * step
 
 
+def prepare(x, space: str):
+    """Samples as :func:`analyze` codes them: quaternions normalised and made sign-continuous."""
+    if space == "quaternion":
+        return quat.make_continuous(quat.normalize(x), axis=0)
+    if space != "euclidean":
+        raise ValueError(f"space must be 'euclidean' or 'quaternion', got {space!r}")
+    return x
+
+
+def quantize_coarsest(coarse, space: str, step):
+    """``(codes, dequantized samples)`` of the coarsest level: positions as they are, rotations as
+    rotation vectors ``log q``."""
+    if space == "euclidean":
+        return quantize(coarse, step)
+    codes, rotvec = quantize(quat.log(coarse), step)
+    return codes, quat.exp(rotvec)
+
+
 class Pyramid(eqx.Module):
     """A curve as coarsest samples plus details, coarsest level first.
 
@@ -193,19 +211,13 @@ def analyze(
     sizes = level_sizes(n, levels)
     if not 0 <= drop <= levels:
         raise ValueError(f"drop must be in 0..{levels}, got {drop}")
-    if space == "quaternion":
-        x = quat.make_continuous(quat.normalize(x), axis=0)
-    elif space != "euclidean":
-        raise ValueError(f"space must be 'euclidean' or 'quaternion', got {space!r}")
+    x = prepare(x, space)
     coarse_true = x[:: 2**levels]
     coarse_codes = None
     if coarse_step is None:
         coarse = coarse_true
-    elif space == "euclidean":
-        coarse_codes, coarse = quantize(coarse_true, coarse_step)
     else:
-        coarse_codes, rotvec = quantize(quat.log(coarse_true), coarse_step)
-        coarse = quat.exp(rotvec)
+        coarse_codes, coarse = quantize_coarsest(coarse_true, space, coarse_step)
     current = coarse
     details, detail_codes = [], []
     for level in range(levels - 1, -1, -1):

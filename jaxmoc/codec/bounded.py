@@ -43,8 +43,8 @@ from .. import quaternions as quat
 from ..bitstream import decode_varints, encode_varints, pack
 from ..errors import InvalidMotionError, InvalidSettingsError, JmocFormatError
 from ..kinematics import Kinematics, reference_positions
-from ..pyramid import (analyze, exp_at, interleave, level_sizes, log_at, max_levels, odd_frames, predict, quantize,
-                       synthesize)
+from ..pyramid import (analyze, exp_at, interleave, level_sizes, log_at, max_levels, odd_frames, predict, prepare,
+                       quantize, quantize_coarsest, synthesize)
 from ..skeleton import Motion, Skeleton
 from .budget import FrameErrors
 from .header import (LIMITS, MAX_COORDINATE, check_limits, parse_skeleton_text, read_sections, read_skeleton,
@@ -244,16 +244,10 @@ class _Tracks:
         groups = self._groups()
         values, current, coarse_codes, detail_codes = [], [], [], [[] for _ in groups]
         for first, count, space in groups:
-            x = np.stack([self.samples[i][0] for i in range(first, first + count)], axis=1)  # (N, B, D)
-            if space == "quaternion":
-                x = quat.make_continuous(quat.normalize(x), axis=0)
+            stacked = np.stack([self.samples[i][0] for i in range(first, first + count)], axis=1)  # (N, B, D)
+            x = prepare(stacked, space)
             step = np.asarray(steps[first : first + count], np.float64)[:, None]
-            coarse = x[:: 2**levels]
-            if space == "quaternion":
-                codes, rotvec = quantize(quat.log(coarse), step)
-                coarse = quat.exp(rotvec)
-            else:
-                codes, coarse = quantize(coarse, step)
+            codes, coarse = quantize_coarsest(x[:: 2**levels], space, step)
             values.append(x)
             current.append(coarse)
             coarse_codes.append(codes)
@@ -331,11 +325,7 @@ class _Tracks:
         if project:
             samples = [self._reconstruction(i, x) for i, x in enumerate(samples)]
         root, rotations, moved = self.split(samples)
-        translations = None
-        if offsets is not None:
-            translations = np.broadcast_to(offsets, (len(root),) + offsets.shape).copy()
-            if self.animated:
-                translations[:, list(self.animated)] = moved
+        translations = None if offsets is None else local_translations(offsets, len(root), self.animated, moved)
         return FrameErrors(skeleton, reference, root, rotations, translations)
 
     def propose(self, errors: FrameErrors, track: int, reconstruction: np.ndarray, rows=None):
@@ -376,17 +366,22 @@ def check_frames(frames, length: int) -> tuple[int, int]:
     return a, b
 
 
+def local_translations(offsets: np.ndarray, frames: int, animated, moved) -> np.ndarray:
+    """``(frames, J, 3)`` local translations: the rest ``offsets`` ``(J, 3)``, with the decoded
+    tracks ``moved`` ``(frames, A, 3)`` of the ``animated`` joints in their place."""
+    full = np.broadcast_to(offsets, (frames,) + np.shape(offsets)).copy()
+    if animated:
+        full[:, list(animated)] = moved
+    return full
+
+
 def _decoded_motion(skeleton: Skeleton, frame_time: float, has_translations: bool, animated, root, rotations,
                     translations) -> Motion:
     """A Motion from decoded tracks, reduced to the channels (or dofs) the source format holds."""
     from ..io.asfamc import project_to_dofs
     from ..io.bvh import project_to_channels
 
-    full = None
-    if has_translations:
-        full = np.broadcast_to(skeleton.offsets, (len(root), skeleton.num_joints, 3)).copy()
-        if animated:
-            full[:, list(animated)] = translations
+    full = local_translations(skeleton.offsets, len(root), animated, translations) if has_translations else None
     decoded = Motion(skeleton, frame_time, root, quat.make_continuous(quat.normalize(rotations), axis=0), full)
     return project_to_dofs(decoded) if skeleton.source_format == "asf" else project_to_channels(decoded)
 
@@ -463,11 +458,7 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
     def error_of(reconstructions):
         """The largest error over every point and frame, cm (float64 FK of the decoded tracks)."""
         root, rotations, moved = tracks.split(reconstructions)
-        full = None
-        if translations is not None:
-            full = np.broadcast_to(skeleton.offsets, (frames, skeleton.num_joints, 3)).copy()
-            if split.animated:
-                full[:, list(split.animated)] = moved
+        full = None if translations is None else local_translations(skeleton.offsets, frames, split.animated, moved)
         positions = kinematics.positions(root, rotations, full)
         return float(np.sqrt(np.max(np.sum((positions - reference) ** 2, axis=-1)))) * s.cm_per_unit
 
