@@ -13,7 +13,7 @@ import time
 from .codec import CodecSettings, Encoded, decode, decompress, encode
 from .evaluation import measure
 from .errors import JaxmocError
-from .rate import choose_bound, choose_settings
+from .rate import PLANNED_TRIALS, OnTrial, choose_bound, choose_settings
 from .skeleton import Motion
 
 __all__ = ["REPRESENTATIONS", "compress", "decompress", "encode_motion", "evaluate", "settings_with"]
@@ -30,7 +30,8 @@ REPRESENTATIONS = ("auto", "pga", "bounded")
 
 def encode_motion(motion: Motion, settings: CodecSettings | None = None, *, fixed=frozenset(),
                   target_distortion: float | None = None, max_error_cm: float | None = None,
-                  max_end_joint_error_cm: float | None = None, representation: str = "auto"):
+                  max_end_joint_error_cm: float | None = None, representation: str = "auto",
+                  on_trial: OnTrial | None = None):
     """Encode ``motion``: the smallest file meeting the targets, or ``settings`` as they are.
 
     Targets (each measured on the real decode): ``target_distortion`` (DESIGN.md §4),
@@ -40,6 +41,9 @@ def encode_motion(motion: Motion, settings: CodecSettings | None = None, *, fixe
     coding) and the smaller file wins; ``representation`` restricts the choice. A PGA/IK file is
     tried against a bound on every joint only when one probe at fine settings meets it (its worst
     point is usually far off). Without a target, ``settings`` are encoded as PGA/IK.
+
+    ``on_trial(trial, planned)`` follows the searches' trials, numbered across both (see
+    :data:`jaxmoc.rate.OnTrial`).
 
     Returns an :class:`~jaxmoc.codec.Encoded` or :class:`~jaxmoc.codec.BoundedEncoded` (both have
     ``data``, ``representation`` and ``encode_s``).
@@ -55,9 +59,29 @@ def encode_motion(motion: Motion, settings: CodecSettings | None = None, *, fixe
                               cli="an error-bounded file needs a bound: give --max-error-cm CM")
         return encode(motion, settings)
     candidates, refusals = [], []
+    searches = [r for r in ("bounded", "pga") if representation in ("auto", r)]
+    done = 0  # trials of the searches before this one
+
+    def follow(search: str):
+        if on_trial is None:
+            return None
+        later = sum(PLANNED_TRIALS[r] for r in searches[searches.index(search) + 1:])
+
+        def report(trial: dict, planned: int) -> None:
+            nonlocal done
+            on_trial({**trial, "index": done + trial["index"]}, done + planned + later)
+
+        return report
+
+    def finished(result) -> None:
+        nonlocal done
+        done += len(result.trials)
+
     if representation in ("auto", "bounded"):
         try:
-            candidates.append(choose_bound(motion, **targets).encoded)
+            bounded = choose_bound(motion, **targets, on_trial=follow("bounded"))
+            finished(bounded)
+            candidates.append(bounded.encoded)
         except JaxmocError as e:
             if representation == "bounded":
                 raise
@@ -65,7 +89,7 @@ def encode_motion(motion: Motion, settings: CodecSettings | None = None, *, fixe
     if representation == "pga" or (representation == "auto" and _pga_can_meet(motion, settings, max_error_cm)):
         try:
             pga = choose_settings(motion, target_distortion, max_end_joint_error_cm, settings, fixed=set(fixed),
-                                  max_error_cm=max_error_cm).encoded
+                                  max_error_cm=max_error_cm, on_trial=follow("pga")).encoded
             if max_error_cm is None or _keeps_bound(motion, pga.data, max_error_cm):
                 candidates.append(pga)
         except JaxmocError as e:
@@ -116,7 +140,8 @@ def compress(motion: Motion, settings: CodecSettings | None = None, *, target_di
 
 def evaluate(motion: Motion, settings: CodecSettings | None = None, *, target_distortion: float | None = None,
              max_error_cm: float | None = None, max_end_joint_error_cm: float | None = None,
-             representation: str = "auto", timing: bool = True, **overrides) -> dict:
+             representation: str = "auto", timing: bool = True, on_trial: OnTrial | None = None,
+             **overrides) -> dict:
     """Compress and decompress in memory; return all measures (DESIGN.md §4) and timings.
 
     With a target, ``rate_control_s`` is the search's time; a chosen PGA/IK file is encoded once
@@ -131,7 +156,8 @@ def evaluate(motion: Motion, settings: CodecSettings | None = None, *, target_di
     targets = dict(target_distortion=target_distortion, max_error_cm=max_error_cm,
                    max_end_joint_error_cm=max_end_joint_error_cm)
     if any(v is not None for v in targets.values()):
-        encoded = encode_motion(motion, base, fixed=set(overrides), representation=representation, **targets)
+        encoded = encode_motion(motion, base, fixed=set(overrides), representation=representation, on_trial=on_trial,
+                                **targets)
         rate_s = time.perf_counter() - start
         if encoded.representation == "pga":
             encoded = encode(motion, encoded.settings)

@@ -1,11 +1,49 @@
-"""JAX's persistent compilation cache for jaxmoc's executables."""
+"""Compiled functions that outlive the process: JAX's persistent compilation cache, and beside it
+a store of traced programs, so that a new process skips tracing as well as compiling.
+
+JAX's cache keys compiled code on the lowered program, so every new process still *traces*
+before it can look anything up; for an optimistix solve that costs seconds (6 s for the IK solve
+of a 31-joint skeleton on the development machine). :func:`executable` keys a function on what
+selects its program instead (a name, the caller's static settings, the shapes and dtypes of its
+arguments, the versions of jax, jaxlib, equinox, lineax and optimistix, the backend, and a digest
+of jaxmoc's own source files), and keeps the traced program, serialized with ``jax.export``
+(StableHLO, about 150 KB for the IK solve), under ``<cache>/executables``. A later process
+deserializes it in milliseconds and compiles it, which the compilation cache answers.
+
+Each stored file is ``MAGIC``, the SHA-256 of its payload, then the payload; a file whose magic,
+checksum, contents or argument signature do not hold is deleted and rebuilt, never run. A stale
+file cannot be found: any change of the code or the libraries changes the key.
+"""
 
 from __future__ import annotations
 
+import collections
+import hashlib
 import os
+import tempfile
+import threading
 from pathlib import Path
+from typing import Callable
 
-__all__ = ["enable_compilation_cache", "cache_dir"]
+__all__ = ["enable_compilation_cache", "cache_dir", "executable", "executable_store", "ExecutableStats"]
+
+MAGIC = b"JMXPROG1"
+_DIGEST = 32
+#: Functions kept compiled in memory per process (each holds XLA code memory; see DESIGN.md's traps).
+MEMORY_SLOTS = 32
+
+_store: Path | None = None
+_memory: "collections.OrderedDict[str, Callable]" = collections.OrderedDict()
+_lock = threading.Lock()
+
+
+class ExecutableStats:
+    """Where :func:`executable` found its programs in this process (for tests and benchmarks)."""
+
+    memory = 0
+    loaded = 0  # deserialized from the store
+    built = 0  # traced now (then stored)
+    rejected = 0  # store files refused: bad magic, checksum, contents or signature
 
 
 def cache_dir() -> str:
@@ -14,13 +52,157 @@ def cache_dir() -> str:
 
 
 def enable_compilation_cache(path: str | os.PathLike | None = None) -> str:
-    """Turn on JAX's persistent compilation cache at ``path`` (default :func:`cache_dir`).
+    """Turn on JAX's persistent compilation cache at ``path`` (default :func:`cache_dir`), and the
+    executable store in its ``executables`` folder.
 
-    The IK solve takes seconds to compile; cached, later runs only trace it. Returns the folder.
+    The IK solve takes seconds to compile; cached, later runs only trace it, and with the store
+    they skip the trace too. Returns the folder.
     """
     import jax
 
+    global _store
     path = os.fspath(path) if path is not None else cache_dir()
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    _store = Path(path) / "executables"
     return path
+
+
+def executable_store() -> Path | None:
+    """The folder executables are stored in, or None (in memory only) before :func:`enable_compilation_cache`."""
+    return _store
+
+
+def executable(name: str, fn: Callable, args: tuple, static=()) -> Callable:
+    """``fn`` traced for ``args``' shapes and dtypes and jitted: from memory, from the store, or
+    traced now (then stored).
+
+    Args:
+        name: what ``fn`` is; with ``static`` it must determine ``fn``'s program entirely (the
+            source digest covers jaxmoc's code, not closures over other data).
+        fn: a function of array pytrees, returning a tuple (or other built-in pytree) of arrays.
+        args: ``jax.ShapeDtypeStruct`` (or arrays) in built-in containers: the signature.
+        static: a ``repr``-able description of everything ``fn`` closes over.
+
+    Returns a jitted function: call it with arguments of the same structure, shapes and dtypes.
+    Its first call compiles the program (the persistent compilation cache answers that in a
+    process after the first).
+    """
+    import jax
+    from jax import export
+
+    key = _key(name, static, args)
+    with _lock:
+        if key in _memory:
+            _memory.move_to_end(key)
+            ExecutableStats.memory += 1
+            return _memory[key]
+    structs = jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), args)
+    program = _load(key, structs) if _store is not None else None
+    if program is None:
+        program = export.export(jax.jit(fn))(*structs)
+        ExecutableStats.built += 1
+        if _store is not None:
+            _save(key, program)
+    compiled = jax.jit(program.call)
+    with _lock:
+        _memory[key] = compiled
+        while len(_memory) > MEMORY_SLOTS:
+            _memory.popitem(last=False)
+    return compiled
+
+
+def _key(name: str, static, args) -> str:
+    import jax
+
+    leaves, tree = jax.tree.flatten(args)
+    h = hashlib.sha256()
+    for part in (name, repr(static), str(tree), *(f"{tuple(x.shape)}{x.dtype}" for x in leaves), _environment()):
+        h.update(part.encode())
+        h.update(b"\0")
+    return h.hexdigest()
+
+
+_environment_text: str | None = None
+
+
+def _environment() -> str:
+    """Versions, backend, precision flags and a digest of jaxmoc's source: what else selects a program."""
+    global _environment_text
+    if _environment_text is None:
+        import equinox
+        import jax
+        import jaxlib
+        import lineax
+        import optimistix
+
+        device = jax.devices()[0]
+        source = hashlib.sha256()
+        for file in sorted(Path(__file__).parent.rglob("*.py")):
+            source.update(file.relative_to(Path(__file__).parent).as_posix().encode())
+            source.update(file.read_bytes())
+        _environment_text = "|".join([
+            jax.__version__, jaxlib.__version__, equinox.__version__, lineax.__version__, optimistix.__version__,
+            device.platform, device.device_kind, str(jax.config.jax_enable_x64),
+            str(jax.config.jax_default_matmul_precision), source.hexdigest()])
+    return _environment_text
+
+
+def _path(key: str) -> Path:
+    return _store / f"{key}.jmx"
+
+
+def _load(key: str, structs):
+    """The stored program for ``key`` if it holds and has ``structs``' signature, else None
+    (absent; or refused: then deleted, to be rebuilt)."""
+    import jax
+    from jax import export
+
+    path = _path(key)
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return None
+    payload = data[len(MAGIC) + _DIGEST:]
+    if not (data.startswith(MAGIC) and hashlib.sha256(payload).digest() == data[len(MAGIC):len(MAGIC) + _DIGEST]):
+        return _reject(path)
+    try:
+        program = export.deserialize(bytearray(payload))
+        leaves, tree = jax.tree.flatten((tuple(structs), {}))
+        if program.in_tree != tree or tuple(program.in_avals) != tuple(jax.core.ShapedArray(s.shape, s.dtype)
+                                                                        for s in leaves):
+            return _reject(path)
+    except Exception:  # not a program this jax can read: rebuild it, never run it
+        return _reject(path)
+    ExecutableStats.loaded += 1
+    return program
+
+
+def _reject(path: Path):
+    ExecutableStats.rejected += 1
+    try:
+        path.unlink()
+    except OSError:
+        pass
+    return None
+
+
+def _save(key: str, program) -> None:
+    """Store ``program`` atomically (a temporary file, then a rename); a store that cannot be
+    written (read-only, full) only costs the next process a trace."""
+    try:
+        payload = bytes(program.serialize())
+    except ImportError:  # jax.export serializes with flatbuffers (a dependency): without it, trace each time
+        return
+    try:
+        _store.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=_store, prefix=f".{key}.", suffix=".part")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(MAGIC + hashlib.sha256(payload).digest() + payload)
+            os.replace(tmp, _path(key))
+        except BaseException:
+            os.unlink(tmp)
+            raise
+    except OSError:
+        pass

@@ -89,9 +89,23 @@ def _os_error(e: OSError) -> str:
     return f"{name}: {reason}"
 
 
-def _progress(message: str) -> None:
-    if sys.stderr.isatty():
-        print(f"jaxmoc: {message}", file=sys.stderr, flush=True)
+def _progress_bar(args, label: str, total=None):
+    """The command's progress line (stderr, on a terminal only, never with ``--quiet``)."""
+    from .progress import Progress
+
+    return Progress(label, total, enabled=False if getattr(args, "quiet", False) else None)
+
+
+def _trial_note(progress, prefix: str = ""):
+    """An ``on_trial`` callback for rate control that shows each trial on the progress line."""
+    def on_trial(trial: dict, planned: int) -> None:
+        text = f"{prefix}trial {trial['index']}/~{planned} ({trial['representation']}, {trial['bytes']} B, d {trial['distortion']:.2f})"
+        if prefix:  # a multi-file bar counts files; the trials go in its note
+            progress.update(progress.done, note=text)
+        else:
+            progress.update(trial["index"], total=planned, note=text)
+
+    return on_trial
 
 
 def _settings(args):
@@ -129,14 +143,12 @@ def _add_codec_flags(p):
     p.add_argument("--form", choices=("sum", "product"), help="pose map: exp of sum (default) or the paper's product")
 
 
-def _compress_motion(motion, args):
+def _compress_motion(motion, args, on_trial=None):
     from .api import encode_motion
 
     settings, fixed = _settings(args)
-    targets = _targets(args)
-    if any(v is not None for v in targets.values()):
-        _progress("rate control: searching settings (each trial is a real decode)")
-    return encode_motion(motion, settings, fixed=fixed, representation=args.representation, **targets)
+    return encode_motion(motion, settings, fixed=fixed, representation=args.representation, on_trial=on_trial,
+                         **_targets(args))
 
 
 def _targets(args) -> dict:
@@ -144,21 +156,72 @@ def _targets(args) -> dict:
                 max_end_joint_error_cm=args.max_end_joint_error_cm)
 
 
+def _jobs(args, verb: str, suffix_of) -> list[tuple[Path, Path]]:
+    """``(input, output)`` pairs of a one-file (``IN OUT``) or many-file (``IN... --output-dir DIR``)
+    call, every path checked before any work. ``suffix_of(input)`` is the output suffix in a folder."""
+    skeleton = _input(args.skeleton) if getattr(args, "skeleton", None) else None
+    if args.output_dir is None:
+        if len(args.paths) != 2:
+            raise JaxmocError(f"{verb} takes IN OUT, or IN... --output-dir DIR (got {len(args.paths)} paths)")
+        source = _input(args.paths[0])
+        return [(source, _output(args.paths[1], args.force, (source, skeleton), verb))]
+    sources = [_input(p) for p in args.paths]
+    folder = Path(args.output_dir)
+    outputs, seen = [], {}
+    for source in sources:
+        out = folder / (source.stem + suffix_of(source))
+        if out in seen:
+            raise JaxmocError(f"{source}: its output {out} would also be {seen[out]}'s; give them different names")
+        seen[out] = source
+        outputs.append(out)
+    _check_folder(folder, outputs, args.force, (*sources, skeleton), verb)
+    return list(zip(sources, outputs))
+
+
+def _each(args, jobs, work) -> int:
+    """Run ``work(source, out, progress, prefix)`` for every job. With one job an error ends the
+    command; with many it is printed (one line, naming the file) and the others go on, and the
+    status is 2 if any failed. Each output is written atomically, so none is ever half-written."""
+    many = args.output_dir is not None
+    if many:
+        Path(args.output_dir).mkdir(parents=True, exist_ok=True)  # checked by _jobs: it can be made
+    progress = _progress_bar(args, args.command, len(jobs) if many else None)
+    failed = 0
+    for i, (source, out) in enumerate(jobs):
+        if many:
+            progress.update(i, note=source.name)
+        try:
+            line = work(source, out, progress, f"{source.name}: " if many else "")
+        except (JaxmocError, OSError) as e:
+            if not many:
+                progress.clear()
+                raise
+            failed += 1
+            progress.print(f"jaxmoc: error: {_one_line(e.for_cli() if isinstance(e, JaxmocError) else _os_error(e))}",
+                           file=sys.stderr)
+            continue
+        progress.print(line)
+    if many:
+        progress.update(len(jobs), note=f"{len(jobs) - failed} written" + (f", {failed} failed" if failed else ""))
+    progress.close()
+    return 2 if failed else 0
+
+
 def _compress(args) -> int:
     from .io import atomic_write
-
-    source = _input(args.input)
-    skeleton = _input(args.skeleton) if args.skeleton else None
-    out = _output(args.output, args.force, (source, skeleton), "compress")
-    _progress(f"reading {source}")
-    motion = _load(source, skeleton)
-    encoded = _compress_motion(motion, args)
-    atomic_write(out, encoded.data, force=args.force, inputs=(source, skeleton))
     from .metrics import compression_ratio
 
-    ratio = compression_ratio(motion.num_frames, motion.skeleton.num_channels, len(encoded.data))
-    print(f"{args.input} -> {out}: {len(encoded.data)} bytes, ratio {ratio:.1f}:1, {encoded.summary()}")
-    return 0
+    skeleton = _input(args.skeleton) if args.skeleton else None
+    jobs = _jobs(args, "compress", lambda source: ".jmoc")
+
+    def work(source, out, progress, prefix):
+        motion = _load(source, skeleton)
+        encoded = _compress_motion(motion, args, on_trial=_trial_note(progress, prefix))
+        atomic_write(out, encoded.data, force=args.force, inputs=(source, skeleton))
+        ratio = compression_ratio(motion.num_frames, motion.skeleton.num_channels, len(encoded.data))
+        return f"{source} -> {out}: {len(encoded.data)} bytes, ratio {ratio:.1f}:1, {encoded.summary()}"
+
+    return _each(args, jobs, work)
 
 
 def _require_asf(meta, path, out) -> None:
@@ -171,15 +234,26 @@ def _decompress(args) -> int:
     from .codec import decode, read_sections
     from .io import save
 
-    path = _input(args.input)
-    out = _output(args.output, args.force, (path,), "decompress")
-    data = path.read_bytes()
-    _require_asf(read_sections(data, path)[1], path, out)
-    _progress(f"decoding {path} (the first run compiles the decoder)")
-    decoded = decode(data, path, frames=tuple(args.frames) if args.frames else None)
-    written = save(decoded.motion, out, force=args.force, inputs=(path,))
-    print(f"{path} -> {', '.join(map(str, written))}: {decoded.motion.num_frames} frames in {decoded.decode_s:.2f} s")
-    return 0
+    headers = {}
+
+    def header(path):
+        if path not in headers:
+            headers[path] = read_sections(path.read_bytes(), path)[1]
+        return headers[path]
+
+    # in a folder, each motion is written in its source's format (AMC + ASF for ASF skeletons)
+    jobs = _jobs(args, "decompress", lambda path: ".amc" if header(_input(path))["format"] == "asf" else ".bvh")
+    for path, out in jobs:
+        _require_asf(header(path), path, out)  # every header is read, and checked, before any decode
+    frames = tuple(args.frames) if args.frames else None
+
+    def work(path, out, progress, prefix):
+        progress.update(progress.done, note=f"{prefix}decoding")
+        decoded = decode(path.read_bytes(), path, frames=frames)
+        written = save(decoded.motion, out, force=args.force, inputs=(path,))
+        return f"{path} -> {', '.join(map(str, written))}: {decoded.motion.num_frames} frames in {decoded.decode_s:.2f} s"
+
+    return _each(args, jobs, work)
 
 
 _TABLE = [("file", "{}"), ("frames", "{}"), ("representation", "{}"), ("geodesics", "{}"), ("ratio", "{:.1f}"), ("compressed_bytes", "{}"),
@@ -204,15 +278,19 @@ def _eval(args) -> int:
     plot = _output(args.plot, args.force, (*files, skeleton), "eval --plot") if args.plot else None
     rows = []
     settings, fixed = _settings(args)
-    for path in files:
-        _progress(f"evaluating {path}")
+    progress = _progress_bar(args, "eval", len(files))
+    for i, path in enumerate(files):
+        progress.update(i, note=path.name)
         motion = _load(path, skeleton)
         overrides = {f: getattr(settings, f) for f in fixed}
         row = {"file": str(path)}
-        row.update(evaluate(motion, representation=args.representation, **_targets(args), **overrides))
+        row.update(evaluate(motion, representation=args.representation, on_trial=_trial_note(progress, f"{path.name}: "),
+                            **_targets(args), **overrides))
         rows.append(row)
         if args.json:
-            print(json.dumps(row), flush=True)
+            progress.print(json.dumps(row))
+    progress.update(len(files), note="done")
+    progress.close()
     if not args.json:
         _print_table(rows)
     if plot is not None:
@@ -223,15 +301,16 @@ def _eval(args) -> int:
     return 0
 
 
-def _demo_folder(folder: Path, outputs, force: bool, inputs) -> None:
-    """Checks of the demo's output folder before the work: a writable folder, or one that can be made."""
+def _check_folder(folder: Path, outputs, force: bool, inputs, verb: str | None = None) -> None:
+    """Checks of an output folder before the work: a writable folder whose ``outputs`` can be
+    written (see :func:`_output`), or one that can be made (it is made when the work starts)."""
     from .io import check_output
 
     if os.path.lexists(folder):
         if not folder.is_dir():
-            raise JaxmocError(f"{folder}: not a directory (demo --output names the folder to write into)")
+            raise JaxmocError(f"{folder}: not a directory (it names the folder to write into)")
         for f in outputs:
-            _output(f, force, inputs)
+            _output(f, force, inputs, verb)
         return
     top = folder  # the outermost missing folder is created in an existing, writable one
     while not os.path.lexists(top.parent) and top.parent != top:
@@ -248,7 +327,7 @@ def _demo(args) -> int:
     source = sample_path("walk")
     jmoc = folder / "131_02_walk.jmoc"
     bvh = folder / "131_02_walk_decoded.bvh"
-    _demo_folder(folder, (jmoc, bvh), args.force, (source,))
+    _check_folder(folder, (jmoc, bvh), args.force, (source,))
     motion = load(source)
     print(f"sample: {source} (CMU 131_02, {motion.num_frames} frames; data from mocap.cs.cmu.edu)")
     print(f"compressing with rate control to distortion <= {args.target_distortion} ...", flush=True)
@@ -329,6 +408,11 @@ def _info(args) -> int:
     return 0
 
 
+def _add_run_flags(p):
+    p.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress line on the terminal")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jaxmoc", description="Motion-capture compression with PGA and IK.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -338,19 +422,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--joints", action="store_true", help="list every joint")
     p.set_defaults(run=_info)
 
-    p = sub.add_parser("compress", help="compress a BVH or AMC file to .jmoc")
-    p.add_argument("input")
-    p.add_argument("output")
+    p = sub.add_parser("compress", help="compress BVH or AMC files to .jmoc: IN OUT, or IN... --output-dir DIR")
+    p.add_argument("paths", nargs="+", metavar="PATH", help="IN.bvh|IN.amc OUT.jmoc, or inputs with --output-dir")
+    p.add_argument("--output-dir", "-O", metavar="DIR", help="write each input's DIR/NAME.jmoc (one process for all)")
     _add_codec_flags(p)
-    p.add_argument("--force", action="store_true", help="overwrite the output")
+    _add_run_flags(p)
     p.set_defaults(run=_compress)
 
-    p = sub.add_parser("decompress", help="decode a .jmoc file to BVH (or AMC + ASF when the source was AMC)")
-    p.add_argument("input")
-    p.add_argument("output", help="OUT.bvh or OUT.amc")
+    p = sub.add_parser("decompress", help="decode .jmoc files to BVH (or AMC + ASF when the source was AMC)")
+    p.add_argument("paths", nargs="+", metavar="PATH", help="IN.jmoc OUT.bvh|OUT.amc, or inputs with --output-dir")
+    p.add_argument("--output-dir", "-O", metavar="DIR",
+                   help="write each input's DIR/NAME.bvh (or .amc + .asf for AMC sources)")
     p.add_argument("--frames", nargs=2, type=int, metavar=("START", "STOP"),
                    help="decode frames START..STOP-1 only (an error-bounded file computes only what they need)")
-    p.add_argument("--force", action="store_true", help="overwrite the output")
+    _add_run_flags(p)
     p.set_defaults(run=_decompress)
 
     p = sub.add_parser("eval", help="compress + decompress in memory and print every measure")
@@ -359,6 +444,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="one JSON object per file")
     p.add_argument("--plot", metavar="OUT.png", help="also write the rate-distortion picture of the first file")
     p.add_argument("--force", action="store_true", help="overwrite the plot")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress line on the terminal")
     p.set_defaults(run=_eval)
 
     p = sub.add_parser("edit", help="edit a .jmoc through its stored trajectories (writes .jmoc, .bvh or .amc)")

@@ -197,9 +197,12 @@ class PoseModel(eqx.Module):
         extra = k - self.k
         if extra <= 0:
             return self
-        zeros = jnp.zeros((extra,) + self.geodesics.shape[1:], self.geodesics.dtype)
-        return PoseModel(self.mean, jnp.concatenate([self.geodesics, zeros]),
-                         jnp.concatenate([self.variances, jnp.zeros(extra, self.variances.dtype)]),
+        # NumPy for concrete arrays: an eager JAX concatenate would compile in every new process
+        xp = jnp if isinstance(self.geodesics, jax.core.Tracer) else np
+        geodesics, variances = xp.asarray(self.geodesics), xp.asarray(self.variances)
+        zeros = xp.zeros((extra,) + geodesics.shape[1:], geodesics.dtype)
+        return PoseModel(self.mean, jnp.asarray(xp.concatenate([geodesics, zeros])),
+                         jnp.asarray(xp.concatenate([variances, xp.zeros(extra, variances.dtype)])),
                          self.total_variance, self.joints, self.form)
 
     def project(self, rotations: jax.Array, refine_steps: int = 0) -> jax.Array:

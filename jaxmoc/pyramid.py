@@ -309,19 +309,28 @@ def from_codes(
     ``coarse`` holds integer codes when ``coarse_step`` is given (rotation vectors for quaternions),
     else the samples themselves. ``detail_codes`` lists levels coarsest first; ``None`` marks a
     dropped level. ``dimension`` is the tangent dimension of a dropped level's zeros.
+
+    Values are dequantized in float32. JAX codes give a float32 JAX pyramid (traceable); NumPy
+    codes the same values as a float64 NumPy pyramid, computed in NumPy but for the exponential of
+    quaternion coarse samples (JAX's float32 ``exp``, so the values, and the IK decode that follows,
+    are those of earlier versions bit for bit), so nothing else compiles in a new process.
     """
+    numpy = quat.array_namespace(coarse, *(c for c in detail_codes if c is not None)) is np
+    xp = np if numpy else jnp
     levels = len(detail_codes)
     sizes = level_sizes(length, levels)
     if coarse_step is not None:
-        coarse = jnp.asarray(coarse, jnp.float32) * coarse_step
+        coarse = xp.asarray(coarse, xp.float32) * coarse_step
         if space == "quaternion":
-            coarse = quat.exp(coarse)
+            coarse = quat.exp(jnp.asarray(coarse))
     details = []
     for i, codes in enumerate(detail_codes):
         odd = sizes[levels - 1 - i] - sizes[levels - i]
         if codes is None:
-            details.append(jnp.zeros((odd, dimension), jnp.float32))
+            details.append(xp.zeros((odd, dimension), xp.float32))
         else:
-            c = jnp.asarray(codes, jnp.float32)
+            c = xp.asarray(codes, xp.float32)
             details.append(c * detail_step if detail_step is not None else c)
+    if numpy:
+        return Pyramid(np.asarray(coarse, np.float64), tuple(np.asarray(d, np.float64) for d in details), length, space)
     return Pyramid(jnp.asarray(coarse, jnp.float32), tuple(details), length, space)

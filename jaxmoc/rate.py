@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Callable
 
 import numpy as np
 
@@ -35,7 +36,15 @@ from .kinematics import motion_global_positions, reference_positions
 from .pga import PoseModel
 from .skeleton import Motion
 
-__all__ = ["RateResult", "choose_settings", "BoundedResult", "choose_bound"]
+__all__ = ["RateResult", "choose_settings", "BoundedResult", "choose_bound", "OnTrial", "PLANNED_TRIALS"]
+
+#: ``on_trial(trial, planned)``: after each trial of a search, the trial's record (``index`` from
+#: 1, ``representation``, ``bytes``, ``distortion``, ``ok``, ...) and the number of trials the
+#: search now expects in all (an estimate that the search revises; for progress bars).
+OnTrial = Callable[[dict, int], None]
+#: Trials a search is expected to take before it has started (PGA/IK: k probes and bisections;
+#: error-bounded: the distortion search's encodes).
+PLANNED_TRIALS = {"pga": 17, "bounded": 5}
 
 K_CANDIDATES = (4, 6, 8, 10, 12, 14, 16, 20, 24, 28, 32, 40, 48)
 DROP_CANDIDATES = (1, 3)
@@ -52,11 +61,12 @@ class RateResult:
 
 def choose_settings(motion: Motion, target_distortion: float | None, max_end_joint_error_cm: float | None = None,
                     base: CodecSettings = CodecSettings(), fixed: set[str] = frozenset(), bisection_steps: int = 4,
-                    *, max_error_cm: float | None = None) -> RateResult:
+                    *, max_error_cm: float | None = None, on_trial: OnTrial | None = None) -> RateResult:
     """Search PGA/IK settings for the smallest file meeting the targets on this clip (see module doc).
 
     Targets: the distortion, the largest end-joint error, and the largest error over every joint
-    and End Site (``max_error_cm``), each measured on the real decode.
+    and End Site (``max_error_cm``), each measured on the real decode. ``on_trial(trial, planned)``
+    is called after each trial (see :data:`OnTrial`).
     """
     if target_distortion is None and max_end_joint_error_cm is None and max_error_cm is None:
         raise ValueError("give target_distortion, max_end_joint_error_cm and/or max_error_cm")
@@ -76,8 +86,10 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
         end_max = metrics.position_errors(positions, b, cm, list(dec.end_points))["max_cm"]
         all_max = metrics.position_errors(positions, b, cm)["max_cm"]
         ok = meets(d, end_max, all_max)
-        trials.append({"settings": settings, "bytes": len(enc.data), "distortion": d, "end_max_cm": end_max,
-                       "max_cm": all_max, "ok": ok})
+        trials.append({"index": len(trials) + 1, "representation": "pga", "settings": settings, "bytes": len(enc.data),
+                       "distortion": d, "end_max_cm": end_max, "max_cm": all_max, "ok": ok})
+        if on_trial is not None:
+            on_trial(trials[-1], len(trials) + planned_after())
         nonlocal best
         if ok and (best is None or len(enc.data) < best[0]):
             best = (len(enc.data), enc, d, end_max)
@@ -90,6 +102,12 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
                 and (max_end_joint_error_cm is None or end_max <= slack * max_end_joint_error_cm)
                 and (max_error_cm is None or all_max <= slack * max_error_cm))
 
+    remaining_bisections = 0  # trials still planned once the k probes are done
+
+    def planned_after() -> int:
+        return max(remaining_bisections, 0) if probing_done else PLANNED_TRIALS["pga"] - len(trials)
+
+    probing_done = False
     skel = motion.skeleton
     n_leaves = len(skel.leaves())
     presets = [base.end_joints] if "end_joints" in fixed else (
@@ -115,8 +133,9 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
                 break
         if not feasible_k and fallback:
             presets.append(fallback.pop(0))  # too few end joints for this target: add more
+        drops = [base.drop_levels] if "drop_levels" in fixed else DROP_CANDIDATES
+        probing_done, remaining_bisections = True, len(feasible_k) * len(drops) * bisection_steps
         for k in feasible_k:
-            drops = [base.drop_levels] if "drop_levels" in fixed else DROP_CANDIDATES
             for drop in drops:
                 low, high = 0.0, math.log(40.0)  # log of the step scale: 1x to 40x the base steps
                 for _ in range(bisection_steps):
@@ -124,6 +143,7 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
                     scale = math.exp(mid)
                     steps = {f: getattr(CodecSettings(), f) * scale for f in FINE if f not in fixed}
                     settings = dataclasses.replace(base, geodesics=k, end_joints=preset, drop_levels=drop, **steps)
+                    remaining_bisections -= 1
                     ok = trial(settings)[3]
                     low, high = (mid, high) if ok else (low, mid)
     if best is None:
@@ -167,7 +187,7 @@ class BoundedResult:
 
 def choose_bound(motion: Motion, target_distortion: float | None = None, max_error_cm: float | None = None,
                  max_end_joint_error_cm: float | None = None, base: BoundedSettings | None = None,
-                 search_steps: int = 5) -> BoundedResult:
+                 search_steps: int = 5, on_trial: OnTrial | None = None) -> BoundedResult:
     """The error-bounded file with the loosest bound ``E`` that meets the targets.
 
     Every point within ``max_error_cm`` holds by construction; an end-joint bound is a bound on
@@ -190,7 +210,10 @@ def choose_bound(motion: Motion, target_distortion: float | None = None, max_err
         enc = encode_bounded(motion, dataclasses.replace(base, max_error_cm=e), reference=reference)
         d = metrics.distortion(reference, reference_positions(decode(enc.data).motion))
         ok = target_distortion is None or d <= target_distortion
-        trials.append({"max_error_cm": e, "bytes": len(enc.data), "distortion": d, "ok": ok})
+        trials.append({"index": len(trials) + 1, "representation": "bounded", "max_error_cm": e,
+                       "bytes": len(enc.data), "distortion": d, "ok": ok})
+        if on_trial is not None:
+            on_trial(trials[-1], search_steps if target_distortion is not None else 1)
         if ok and (best is None or len(enc.data) < len(best[0].data)):
             best = (enc, d)
         if target_distortion is None or (ok and bound is not None and e >= bound) or not 0 < d < math.inf:

@@ -42,9 +42,9 @@ def test_a_target_runs_rate_control_with_the_fields_given_kept(walk, monkeypatch
 
     calls = []
 
-    def choose_settings(motion, target, end_bound, settings, fixed, max_error_cm=None):
+    def choose_settings(motion, target, end_bound, settings, fixed, max_error_cm=None, on_trial=None):
         calls.append((target, end_bound, settings.geodesics, settings.drop_levels, set(fixed), max_error_cm))
-        return types.SimpleNamespace(encoded=types.SimpleNamespace(data=b"pga", representation="pga"))
+        return types.SimpleNamespace(encoded=types.SimpleNamespace(data=b"pga", representation="pga"), trials=[])
 
     monkeypatch.setattr(jaxmoc.api, "choose_settings", choose_settings)
     data = jaxmoc.compress(walk, SETTINGS, target_distortion=12.0, geodesics=10, drop_levels=2, representation="pga")
@@ -77,7 +77,7 @@ def test_auto_keeps_the_smaller_representation_that_meets_the_targets(walk, monk
     import types
 
     def candidate(size, kind):
-        return types.SimpleNamespace(encoded=types.SimpleNamespace(data=b"x" * size, representation=kind))
+        return types.SimpleNamespace(encoded=types.SimpleNamespace(data=b"x" * size, representation=kind), trials=[])
 
     monkeypatch.setattr(jaxmoc.api, "choose_bound", lambda motion, **targets: candidate(sizes[0], "bounded"))
     monkeypatch.setattr(jaxmoc.api, "choose_settings", lambda *a, **k: candidate(sizes[1], "pga"))
@@ -92,7 +92,7 @@ def test_auto_keeps_what_one_search_found_when_the_other_cannot(walk, monkeypatc
 
     monkeypatch.setattr(jaxmoc.api, "choose_settings", refuse)
     monkeypatch.setattr(jaxmoc.api, "choose_bound", lambda motion, **targets: types.SimpleNamespace(
-        encoded=types.SimpleNamespace(data=b"b", representation="bounded")))
+        encoded=types.SimpleNamespace(data=b"b", representation="bounded"), trials=[]))
     assert encode_motion(walk, SETTINGS, target_distortion=1.0).representation == "bounded"
     monkeypatch.setattr(jaxmoc.api, "choose_bound", refuse)
     with pytest.raises(JaxmocError, match="no settings"):

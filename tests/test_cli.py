@@ -114,3 +114,35 @@ def test_an_error_bounded_file_from_the_command_line(tmp_path):
     # the BVH text holds angles to its printed precision: the promise is on the decoded motion, and
     # the written file stays within a hair of it
     assert errors.max() * original.skeleton.cm_per_unit <= 2.0 + 1e-3
+
+
+def test_many_files_in_one_call_each_to_its_name_in_the_folder(compressed, tmp_path):
+    """``compress IN... --output-dir DIR`` and ``decompress IN... --output-dir DIR`` in one process:
+    every file written under its own name and format, a bad input reported on one line while the
+    others are written (status 2), clashing names refused before any work; no progress line
+    when stderr is not a terminal."""
+    folder, walk_jmoc = compressed
+    truncated = tmp_path / "cut.bvh"
+    truncated.write_bytes(jaxmoc.sample_path("walk").read_bytes()[:3000])
+    out = tmp_path / "jmoc"
+    r = run("compress", jaxmoc.sample_path("walk"), jaxmoc.sample_path("run"), "-O", out, "-k", 12, "--drop-levels", 3,
+            "--step", 2)
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["09_06_run.jmoc", "131_02_walk.jmoc"]
+    assert (out / "131_02_walk.jmoc").read_bytes() == walk_jmoc.read_bytes()  # as one call per file writes it
+    r = run("compress", truncated, jaxmoc.sample_path("walk"), "-O", tmp_path / "partial", "-k", 12,
+            "--drop-levels", 3, "--step", 2)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and r.stderr.startswith(f"jaxmoc: error: {truncated}:")
+    assert [p.name for p in (tmp_path / "partial").iterdir()] == ["131_02_walk.jmoc"]
+    decoded = tmp_path / "decoded"
+    r = run("decompress", *sorted(out.iterdir()), "--output-dir", decoded, "--frames", 0, 100)
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in decoded.iterdir()) == ["09_06_run.amc", "09_06_run.asf", "131_02_walk.bvh"]
+    assert jaxmoc.load(decoded / "09_06_run.amc").num_frames == jaxmoc.load(decoded / "131_02_walk.bvh").num_frames == 100
+    (tmp_path / "other").mkdir()
+    twin = tmp_path / "other" / "131_02_walk.jmoc"
+    twin.write_bytes(walk_jmoc.read_bytes())
+    r = run("decompress", out / "131_02_walk.jmoc", twin, "-O", tmp_path / "clash")
+    assert r.returncode == 2 and "different names" in r.stderr and not (tmp_path / "clash").exists()
+    r = run("compress", jaxmoc.sample_path("walk"))
+    assert r.returncode == 2 and "IN OUT, or IN... --output-dir DIR" in r.stderr

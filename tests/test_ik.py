@@ -110,3 +110,74 @@ def test_qr_and_reverse_mode_reach_the_default_solution(setup):
 
     np.testing.assert_allclose(np.asarray(fit(t))[both], np.asarray(fit(t_ref))[both], rtol=1e-2, atol=1e-5)
     np.testing.assert_allclose(np.asarray(t)[both], np.asarray(t_ref)[both], atol=2e-2)
+
+
+def test_a_step_budget_takes_exactly_the_steps_of_a_static_max_steps(setup):
+    """StepBudget (the budget as data, so every stage shares one executable) against optimistix's
+    own static ``max_steps``: the same coordinates, bit for bit, and the same outcome; per-frame
+    budgets in one batch give each frame what a uniform budget gives it."""
+    import optimistix as optx
+
+    m, model, kin, ends, positions = setup
+    residual = EndPointResidual(model, kin, tuple(ends), (0,), float(m.skeleton.height()))
+    n = 256
+    near = model.encode(jnp.asarray(m.rotations[:n, 1:], jnp.float32))
+    root_p, root_q = jnp.asarray(m.root_positions[:n], jnp.float32), jnp.asarray(m.rotations[:n, :1], jnp.float32)
+    # targets of a pose near the start: LM converges in 16 to 35 steps
+    targets = kin.positions(root_p, model.full_rotations(near + 0.05, root_q[:, 0]))[:, list(ends)]
+    args = (near, root_p, root_q, targets)
+    solver = OPTIONS.solver()
+
+    @jax.jit
+    def static_thirty(t0, p, q, x):
+        def one(t, p, q, x):
+            sol = optx.least_squares(residual, solver.optimistix(), t, args=(p, q, x, None), max_steps=30, throw=False)
+            return sol.value, sol.result == optx.RESULTS.successful, sol.stats["num_steps"]
+        return jax.vmap(one)(t0, p, q, x)
+
+    t_ref, converged_ref, steps_ref = static_thirty(*args)
+    t30, status30, steps30 = solve_frames(residual, solver, jnp.int32(30), *args)
+    np.testing.assert_array_equal(np.asarray(t30), np.asarray(t_ref))
+    np.testing.assert_array_equal(np.asarray(steps30), np.asarray(steps_ref))
+    np.testing.assert_array_equal(np.asarray(status30) == CONVERGED, np.asarray(converged_ref))
+    assert set(np.unique(np.asarray(status30))) == {CONVERGED, MAX_STEPS}  # both outcomes are exercised
+
+    budgets = np.resize(np.array([1, 3, 20, 30], np.int32), n)
+    t_mixed, status_mixed, steps_mixed = map(np.asarray, solve_frames(residual, solver, jnp.asarray(budgets), *args))
+    for b in (1, 3, 20, 30):
+        t_b, status_b, steps_b = map(np.asarray, solve_frames(residual, solver, jnp.int32(b), *args))
+        rows = budgets == b
+        np.testing.assert_array_equal(t_mixed[rows], t_b[rows])
+        np.testing.assert_array_equal(status_mixed[rows], status_b[rows])
+        assert np.all(steps_mixed[rows] <= b) and np.all((steps_mixed[rows] == b) | (status_mixed[rows] == CONVERGED))
+
+
+def test_the_stored_solve_is_loaded_in_place_of_a_trace_and_solves_alike(setup, tmp_path, monkeypatch):
+    """A process that finds the solve in the executable store deserializes it (no trace) and gets
+    the decode of the process that traced it, bit for bit."""
+    import collections
+
+    from jaxmoc import cache
+
+    m, model, kin, ends, positions = setup
+    targets = positions[:, list(ends)]
+    monkeypatch.setattr(cache, "_store", tmp_path / "executables")
+    monkeypatch.setattr(cache, "_memory", collections.OrderedDict())
+    before = dict(built=cache.ExecutableStats.built, loaded=cache.ExecutableStats.loaded)
+    traced = solve(setup, targets)
+    assert cache.ExecutableStats.built == before["built"] + 2  # the solve and the final FK
+    assert len(list((tmp_path / "executables").glob("*.jmx"))) == 2
+    cache._memory.clear()  # what a new process has in memory
+    loaded = solve(setup, targets)
+    assert cache.ExecutableStats.loaded == before["loaded"] + 2 and cache.ExecutableStats.built == before["built"] + 2
+    for field in ("t", "rotations", "status", "residual", "steps"):
+        np.testing.assert_array_equal(getattr(loaded, field), getattr(traced, field))
+
+
+def test_solve_ik_refuses_a_trace_and_options_refuse_bad_budgets(setup):
+    m, model, kin, ends, positions = setup
+    with pytest.raises(TypeError, match="solve_frames"):
+        jax.jit(lambda x: solve(setup, x).t)(jnp.asarray(positions[:, list(ends)]))
+    for bad in (-1, 1.5, True, 10**6):
+        with pytest.raises(ValueError, match="refine_steps"):
+            IKOptions(refine_steps=bad)

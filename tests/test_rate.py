@@ -20,8 +20,22 @@ def walk():
 
 
 @pytest.fixture(scope="module")
-def chosen(walk):
-    return choose_settings(walk, 12.0, None, CodecSettings(geodesics=12, ik=IK), fixed=FIXED)
+def reported():
+    """What the search told its ``on_trial`` callback: ``(trial, planned)`` per trial."""
+    return []
+
+
+@pytest.fixture(scope="module")
+def chosen(walk, reported):
+    return choose_settings(walk, 12.0, None, CodecSettings(geodesics=12, ik=IK), fixed=FIXED,
+                           on_trial=lambda trial, planned: reported.append((trial, planned)))
+
+
+def test_every_trial_is_reported_with_an_estimate_of_the_search_length(chosen, reported):
+    assert [t for t, _ in reported] == chosen.trials
+    assert [t["index"] for t, _ in reported] == list(range(1, len(chosen.trials) + 1))
+    assert all(t["representation"] == "pga" and planned >= t["index"] for t, planned in reported)
+    assert reported[-1][1] == len(chosen.trials)  # the last estimate is exact
 
 
 def test_the_choice_meets_the_target_on_its_real_decode(walk, chosen):

@@ -9,7 +9,6 @@ import math
 import time
 from pathlib import Path
 
-import jax.numpy as jnp
 import numpy as np
 
 from .. import quaternions as quat
@@ -139,11 +138,9 @@ def _read_pga(sections: dict, meta: dict, path) -> Stored:
         for _ in range(group.count):
             coarse, details = next(tracks)
             step = steps[group.step]
-            pyr = from_codes(coarse, details, frames, group.space, step, step)
-            # NumPy evaluation of the same pyramid code: no per-length compile on the CLI path.
-            pyr = type(pyr)(np.asarray(pyr.coarse, np.float64), tuple(np.asarray(d, np.float64) for d in pyr.details),
-                            pyr.length, pyr.space)
-            out.append(synthesize(pyr))
+            # NumPy codes: the pyramid is evaluated in NumPy at float64, so no per-length compile on the CLI path
+            out.append(synthesize(from_codes(np.asarray(coarse), tuple(None if d is None else np.asarray(d)
+                                                                        for d in details), frames, group.space, step, step)))
         decoded[group.name] = np.stack(out, axis=1)  # (T, count, D)
 
     translations = None
@@ -172,11 +169,11 @@ def reconstruct(stored: Stored, ik_options: IKOptions | None = None, t0=None) ->
     kin = Kinematics.from_skeleton(skeleton)
     bucket = geodesic_bucket(k)
     if t0 is not None:
-        t0 = jnp.pad(jnp.asarray(t0, jnp.float32), ((0, 0), (0, bucket - t0.shape[1])))
+        t0 = np.pad(np.asarray(t0, np.float32), ((0, 0), (0, bucket - t0.shape[1])))
     result = solve_ik(stored.model.padded(bucket), kin, stored.end_points, stored.root_positions,
                       stored.chain_rotations, stored.targets, height=skeleton.height(), fixed_joints=stored.chain,
                       options=options, t0=t0,
-                      translations=None if translations is None else jnp.asarray(translations, jnp.float32))
+                      translations=translations)
     rotations = quat.make_continuous(quat.normalize(np.asarray(result.rotations, np.float64)), axis=0)
     motion = Motion(skeleton, stored.frame_time, stored.root_positions, rotations, translations)
     # what the source format can hold is what the decoder returns (and what metrics measure)

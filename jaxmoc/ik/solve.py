@@ -9,10 +9,14 @@ standard deviations and ``lambda`` an optional pull toward the mean pose. The pa
 
 * :class:`EndPointResidual`: the residual of one frame (an ``equinox.Module``);
 * :class:`IKSolver`: which ``optimistix`` Levenberg-Marquardt (tolerances, linear solve, Jacobian mode);
+* :class:`StepBudget`: a least-squares solver that also stops after a step budget given as an
+  array, so that every budget (key frames, refinement, polish) shares one executable;
 * :func:`solve_frames`: the solver vmapped over a batch of frames (one executable per batch shape);
 * :mod:`jaxmoc.ik.start`: where each frame starts (cold, given, coarse to fine);
 * :func:`solve_ik`: a whole clip through fixed-size chunks (so one executable serves every
-  length), a start strategy, and polish rounds for frames not yet converged.
+  length), a start strategy, and polish rounds for frames not yet converged. Outside a trace
+  its chunks run one compiled executable from :func:`jaxmoc.cache.executable`, which a new
+  process loads from the store beside the compilation cache instead of tracing it again.
 """
 
 from __future__ import annotations
@@ -28,11 +32,12 @@ import numpy as np
 import lineax as lx
 import optimistix as optx
 
+from ..cache import executable
 from ..kinematics import Kinematics
 from ..pga import PoseModel
 from .start import CoarseToFine, ColdStart, GivenStart, StartStrategy
 
-__all__ = ["IKOptions", "IKResult", "IKSolver", "EndPointResidual", "Status", "solve_frames", "solve_ik",
+__all__ = ["IKOptions", "IKResult", "IKSolver", "StepBudget", "EndPointResidual", "Status", "solve_frames", "solve_ik",
            "end_point_residual", "CONVERGED", "MAX_STEPS", "NONFINITE", "INVALID_TARGET"]
 
 
@@ -50,6 +55,9 @@ class Status(enum.IntEnum):
 
 CONVERGED, MAX_STEPS, NONFINITE, INVALID_TARGET = Status
 
+#: The most LM steps one solve can take: the loop's static bound. Budgets are arrays below it.
+STEP_CAP = 1000
+
 
 @dataclasses.dataclass(frozen=True)
 class IKOptions:
@@ -60,9 +68,8 @@ class IKOptions:
         max_steps: step budget of a cold solve (from ``t = 0``) or of a solve from a given ``t0``.
         prior: ``lambda``, weight of the pull toward the mean pose (0: none).
         stride: coarse-to-fine key-frame spacing; 1 solves every frame from ``t = 0``.
-        refine_steps: step budget of the refinement of all frames after interpolation. When it
-            equals ``key_steps`` both stages share one executable (tracing an optimistix solve
-            costs seconds on every new process, even with the compilation cache).
+        refine_steps: step budget of the refinement of all frames after interpolation (every
+            budget is an argument of one executable, :class:`StepBudget`).
         chunk: frames per compiled solve (the last chunk is padded).
         jac: ``"fwd"`` or ``"bwd"`` autodiff for the Jacobian (forward measured faster: k < 3E).
         linear_solver: ``"cholesky"`` (normal equations, k x k) or ``"qr"`` (optimistix's default).
@@ -83,6 +90,12 @@ class IKOptions:
     linear_solver: str = "cholesky"
     key_steps: int = 15
     polish_rounds: int = 0
+
+    def __post_init__(self):
+        for name in ("max_steps", "key_steps", "refine_steps"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 0 <= value <= STEP_CAP:
+                raise ValueError(f"IKOptions.{name} must be an integer from 0 to {STEP_CAP}, got {value!r}")
 
     def solver(self) -> "IKSolver":
         """The solver these options describe (what selects the compiled solve)."""
@@ -120,6 +133,48 @@ class IKSolver(eqx.Module):
     def optimistix(self) -> optx.LevenbergMarquardt:
         linear = lx.Normal(lx.Cholesky()) if self.linear_solver == "cholesky" else lx.QR()
         return optx.LevenbergMarquardt(rtol=self.rtol, atol=self.atol, linear_solver=linear)
+
+
+class StepBudget(optx.AbstractLeastSquaresSolver):
+    """``solver``, stopped after ``budget`` steps (a traced integer, not a static ``max_steps``).
+
+    optimistix takes ``max_steps`` as a Python int, so each budget would be a program of its own,
+    traced (seconds) and compiled apart. Here the budget is data: the loop's static bound is
+    :data:`STEP_CAP`, and a solve that spends its budget unconverged ends with
+    ``RESULTS.nonlinear_max_steps_reached``, taking exactly the steps ``max_steps=budget`` would.
+
+    Attributes:
+        solver: the least-squares solver that takes the steps.
+        budget: ``()`` int, the most steps to take.
+    """
+
+    solver: optx.AbstractLeastSquaresSolver
+    budget: jax.Array
+    rtol: float = eqx.field(static=True)
+    atol: float = eqx.field(static=True)
+    norm: object = eqx.field(static=True)
+
+    def __init__(self, solver, budget):
+        self.solver, self.budget = solver, jnp.asarray(budget, jnp.int32)
+        self.rtol, self.atol, self.norm = solver.rtol, solver.atol, solver.norm
+
+    def init(self, fn, y, args, options, f_struct, aux_struct, tags):
+        return self.solver.init(fn, y, args, options, f_struct, aux_struct, tags), jnp.array(0, jnp.int32)
+
+    def step(self, fn, y, args, options, state, tags):
+        inner, spent = state
+        y, inner, aux = self.solver.step(fn, y, args, options, inner, tags)
+        return y, (inner, spent + 1), aux
+
+    def terminate(self, fn, y, args, options, state, tags):
+        inner, spent = state
+        done, result = self.solver.terminate(fn, y, args, options, inner, tags)
+        out_of_steps = (spent >= self.budget) & jnp.invert(done) & (result == optx.RESULTS.successful)
+        result = optx.RESULTS.where(out_of_steps, optx.RESULTS.nonlinear_max_steps_reached, result)
+        return done | out_of_steps, result
+
+    def postprocess(self, fn, y, aux, args, options, state, tags, result):
+        return self.solver.postprocess(fn, y, aux, args, options, state[0], tags, result)
 
 
 class IKResult(eqx.Module):
@@ -180,25 +235,27 @@ class EndPointResidual(eqx.Module):
 
 
 @eqx.filter_jit
-def solve_frames(residual: EndPointResidual, solver: IKSolver, max_steps: int, t0, root_p, root_q, targets,
+def solve_frames(residual: EndPointResidual, solver: IKSolver, max_steps, t0, root_p, root_q, targets,
                  translations=None):
     """LM vmapped over a batch of frames: ``(C, k)`` starts -> ``(t (C, k), status (C,), steps (C,))``.
 
     Shapes: ``root_p (C, 3)``, ``root_q (C, F, 4)``, ``targets (C, E, 3)``, ``translations
-    (C, J, 3)`` or None. One executable per shape, solver and ``max_steps``; ``status`` holds
-    :class:`Status` values. A frame with a non-finite target or root is solved against its own
-    start pose (zero residual), so no NaN spreads, and reported ``INVALID_TARGET``.
+    (C, J, 3)`` or None; ``max_steps`` the step budget, an int or a ``()`` or ``(C,)`` int array
+    (data, see :class:`StepBudget`: one executable per shape and solver, whatever the budget).
+    ``status`` holds :class:`Status` values. A frame with a non-finite target or root is solved
+    against its own start pose (zero residual), so no NaN spreads, and reported ``INVALID_TARGET``.
     """
     lm = solver.optimistix()
+    budgets = jnp.broadcast_to(jnp.asarray(max_steps, jnp.int32), t0.shape[:1])
     valid = (jnp.all(jnp.isfinite(targets), axis=(-1, -2)) & jnp.all(jnp.isfinite(root_p), -1)
              & jnp.all(jnp.isfinite(root_q), axis=(-1, -2)))
 
-    def one(t_start, p, q, target, tr, ok):
+    def one(t_start, p, q, target, tr, ok, budget):
         safe_p = jnp.where(ok, p, 0.0)
         safe_q = jnp.where(ok, q, jnp.array([1.0, 0.0, 0.0, 0.0], q.dtype))
         safe_target = jnp.where(ok, target, residual.end_positions(t_start, safe_p, safe_q, tr))
-        sol = optx.least_squares(residual, lm, t_start, args=(safe_p, safe_q, safe_target, tr),
-                                 max_steps=max_steps, throw=False, options={"jac": solver.jac})
+        sol = optx.least_squares(residual, StepBudget(lm, budget), t_start, args=(safe_p, safe_q, safe_target, tr),
+                                 max_steps=STEP_CAP, throw=False, options={"jac": solver.jac})
         value = sol.value
         finite = jnp.all(jnp.isfinite(value))
         status = jnp.where(sol.result == optx.RESULTS.successful, CONVERGED,
@@ -209,29 +266,50 @@ def solve_frames(residual: EndPointResidual, solver: IKSolver, max_steps: int, t
         return value, status, sol.stats["num_steps"]
 
     tr_axis = None if translations is None else 0
-    return jax.vmap(one, in_axes=(0, 0, 0, 0, tr_axis, 0))(t0, root_p, root_q, targets, translations, valid)
+    return jax.vmap(one, in_axes=(0, 0, 0, 0, tr_axis, 0, 0))(t0, root_p, root_q, targets, translations, valid,
+                                                              budgets)
 
 
-@eqx.filter_jit
-def _finish(model, kin, end_points, fixed_joints, t, root_p, root_q, targets, translations):
-    rotations = model.full_rotations(t, root_q, fixed_joints)
-    positions = kin.positions(root_p, rotations, translations)[..., np.asarray(end_points), :]
-    rms = jnp.sqrt(jnp.mean(jnp.sum((positions - targets) ** 2, -1), -1))
-    return rotations, rms
+def _finish(residual: EndPointResidual, t, root_p, root_q, targets, translations):
+    """Local rotations ``(C, J, 4)`` of the solved poses and their RMS end-point distance ``(C,)``."""
+    rotations = residual.model.full_rotations(t, root_q, residual.fixed_joints)
+    positions = residual.kinematics.positions(root_p, rotations, translations)[..., np.asarray(residual.end_points), :]
+    return rotations, jnp.sqrt(jnp.mean(jnp.sum((positions - targets) ** 2, -1), -1))
+
+
+def _compiled(name: str, body, residual: EndPointResidual, solver: IKSolver, args: tuple):
+    """``body(residual, solver, *args)`` as one stored executable for these arguments' shapes (see
+    :func:`jaxmoc.cache.executable`): the residual's arrays are arguments and its static fields
+    part of the key, so a new process loads the executable instead of tracing it. Returns a
+    function of ``args`` giving NumPy arrays."""
+    arrays, static = eqx.partition(residual, eqx.is_array)
+    leaves, tree = jax.tree.flatten(arrays)
+
+    def run(leaves, *frame_args):
+        return body(eqx.combine(jax.tree.unflatten(tree, leaves), static), solver, *frame_args)
+
+    structs = jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), (leaves, *args))
+    # the treedef string holds every static field; the static part's leaves are any other non-array values
+    compiled = executable(name, run, structs, static=(str(tree), repr(jax.tree.leaves(static)), solver))
+    return lambda *frame_args: [np.asarray(x) for x in compiled(leaves, *frame_args)]
+
+
+def _is_traced(tree) -> bool:
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(tree))
 
 
 def _chunked(fn, arrays, chunk):
-    """Apply ``fn`` to fixed-size chunks of the leading axis, padding the last by repetition."""
+    """Apply ``fn`` to fixed-size chunks of the leading axis (NumPy), padding the last by repetition."""
     n = arrays[0].shape[0]
     outputs = []
     for start in range(0, n, chunk):
         stop = min(start + chunk, n)
         pad = chunk - (stop - start)
-        part = [None if a is None else jnp.concatenate([a[start:stop], jnp.repeat(a[stop - 1 : stop], pad, 0)])
+        part = [None if a is None else np.concatenate([a[start:stop], np.repeat(a[stop - 1 : stop], pad, 0)])
                 if pad else (None if a is None else a[start:stop]) for a in arrays]
         out = fn(*part)
         outputs.append([o[: stop - start] for o in out])
-    return [jnp.concatenate(parts) for parts in zip(*outputs)]
+    return [np.concatenate(parts) for parts in zip(*outputs)]
 
 
 def solve_ik(
@@ -248,7 +326,11 @@ def solve_ik(
     t0: jax.Array | None = None,
     translations: jax.Array | None = None,
 ) -> IKResult:
-    """Solve IK for every frame of a clip.
+    """Solve IK for every frame of a clip (the decoder's driver: NumPy between compiled chunks).
+
+    Every chunk of every stage runs one executable (:func:`solve_frames` with the budget as data),
+    loaded from the executable store when a process has built it before. Arrays must be concrete:
+    under ``jit`` or ``grad``, call :func:`solve_frames` (or use :mod:`jaxmoc.research`).
 
     Args:
         model: the pose model (``k`` geodesics over the skeleton's inner joints).
@@ -261,38 +343,52 @@ def solve_ik(
         options: solver settings (see :class:`IKOptions`).
         t0: optional ``(T, k)`` start; replaces the coarse-to-fine start.
         translations: optional ``(T, J, 3)`` local joint translations (files animating inner offsets).
+
+    Returns an :class:`IKResult` of NumPy arrays.
     """
-    root_positions = jnp.asarray(root_positions, jnp.float32)
-    root_rotations = jnp.asarray(root_rotations, jnp.float32)
+    if _is_traced((model, kinematics, root_positions, root_rotations, targets, t0, translations)):
+        raise TypeError("solve_ik runs compiled executables on concrete arrays; under jit or grad call "
+                        "jaxmoc.ik.solve_frames (or use jaxmoc.research)")
+    root_positions = np.asarray(root_positions, np.float32)
+    root_rotations = np.asarray(root_rotations, np.float32)
     if root_rotations.ndim == 2:
         root_rotations = root_rotations[:, None, :]
-    targets = jnp.asarray(targets, jnp.float32)
+    targets = np.asarray(targets, np.float32)
+    translations = None if translations is None else np.asarray(translations, np.float32)
     n = targets.shape[0]
     residual = EndPointResidual(model, kinematics, tuple(int(e) for e in end_points),
                                 tuple(int(j) for j in fixed_joints), float(height), options.prior)
     solver = options.solver()
-    # One executable (chunk size, step budget) serves every stage: tracing an optimistix solve
-    # costs seconds even when the persistent cache holds its compiled code.
+    # One executable per chunk size serves every stage (the step budget is an argument): tracing an
+    # optimistix solve costs seconds, and the persistent compilation cache cannot skip it.
     chunk = min(options.chunk, _bucket(n))
+    compiled = {}
+
+    def run(name, body, *arrays):
+        if name not in compiled:
+            compiled[name] = _compiled(name, body, residual, solver, arrays)
+        return compiled[name](*arrays)
 
     def solve(max_steps, start, frames=None):
-        """The chunked solve of every frame, or of the frames indexed by ``frames``."""
+        """The chunked solve of every frame, or of the frames ``frames`` indexes: NumPy ``(t, status, steps)``."""
         pick = (lambda a: a) if frames is None else (lambda a: None if a is None else a[frames])
-        return _chunked(lambda *a: solve_frames(residual, solver, max_steps, *a),
-                        [start, pick(root_positions), pick(root_rotations), pick(targets), pick(translations)], chunk)
+        budget = np.full((chunk,), max_steps, np.int32)
+        return _chunked(lambda *a: run("ik.solve_frames", solve_frames, budget, *a),
+                        [np.asarray(start, np.float32), pick(root_positions), pick(root_rotations), pick(targets),
+                         pick(translations)], chunk)
 
     strategy = options.start(t0) if n > 2 or t0 is not None else ColdStart(options.max_steps)
     start, max_steps, extra_steps = strategy(solve, n, model.k)
     t, status, steps = solve(max_steps, start)
     steps = steps + extra_steps
     for _ in range(options.polish_rounds):
-        again = np.nonzero(np.asarray(status) == MAX_STEPS)[0]
+        again = np.nonzero(status == MAX_STEPS)[0]
         if not len(again):
             break
-        t_again, s_again, n_again = solve(options.refine_steps, t[again], again)
-        t, status, steps = t.at[again].set(t_again), status.at[again].set(s_again), steps.at[again].add(n_again)
-    rotations, rms = _finish(model, kinematics, residual.end_points, residual.fixed_joints, t, root_positions,
-                             root_rotations, targets, translations)
+        t[again], status[again], n_again = solve(options.refine_steps, t[again], again)
+        steps[again] += n_again
+    rotations, rms = _chunked(lambda *a: run("ik.finish", lambda r, _, *b: _finish(r, *b), *a),
+                              [t, root_positions, root_rotations, targets, translations], chunk)
     return IKResult(t, rotations, status, rms, steps)
 
 

@@ -1,18 +1,17 @@
 """Where each frame's IK solve starts: small strategies behind one interface.
 
 A strategy is called with ``solve(max_steps, t_start, frames) -> (t, status, steps)`` (the
-vmapped, chunked LM over the clip's frames, or over the subset ``frames`` indexes), the frame count
-and ``k``, and returns ``(t_start, max_steps, extra_steps)`` for the main solve of every frame:
-the start coordinates ``(T, k)``, that solve's step budget, and the steps already spent per frame
-``(T,)`` (or 0). A vmapped solve runs until its slowest frame is done, so a good start for every
+vmapped, chunked LM over the clip's frames, or over the subset ``frames`` indexes, on NumPy
+arrays), the frame count and ``k``, and returns ``(t_start, max_steps, extra_steps)`` for the main
+solve of every frame: the start coordinates ``(T, k)``, that solve's step budget, and the steps
+already spent per frame ``(T,)`` (or 0). Strategies work in NumPy: between compiled solves, every
+eager JAX operation would compile a small program of its own in each new process. A vmapped solve runs until its slowest frame is done, so a good start for every
 frame saves more than it costs.
 """
 
 from __future__ import annotations
 
 import equinox as eqx
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["StartStrategy", "ColdStart", "GivenStart", "CoarseToFine", "interpolate_keys"]
@@ -31,17 +30,17 @@ class ColdStart(StartStrategy):
     max_steps: int = eqx.field(static=True)
 
     def __call__(self, solve, n: int, k: int):
-        return jnp.zeros((n, k), jnp.float32), self.max_steps, 0
+        return np.zeros((n, k), np.float32), self.max_steps, 0
 
 
 class GivenStart(StartStrategy):
     """Every frame from given coordinates ``t0 (T, k)`` with ``max_steps``."""
 
-    t0: jax.Array
+    t0: np.ndarray
     max_steps: int = eqx.field(static=True)
 
     def __call__(self, solve, n: int, k: int):
-        return jnp.asarray(self.t0, jnp.float32), self.max_steps, 0
+        return np.asarray(self.t0, np.float32), self.max_steps, 0
 
 
 class CoarseToFine(StartStrategy):
@@ -54,18 +53,19 @@ class CoarseToFine(StartStrategy):
 
     def __call__(self, solve, n: int, k: int):
         keys = np.unique(np.append(np.arange(0, n, self.stride), n - 1))
-        key_t, _, key_steps = solve(self.key_steps, jnp.zeros((len(keys), k), jnp.float32), keys)
-        extra = jnp.zeros((n,), key_steps.dtype).at[keys].add(key_steps)
+        key_t, _, key_steps = solve(self.key_steps, np.zeros((len(keys), k), np.float32), keys)
+        extra = np.zeros((n,), key_steps.dtype)
+        extra[keys] = key_steps  # keys are unique
         return interpolate_keys(key_t, keys, n), self.refine_steps, extra
 
 
-def interpolate_keys(key_t: jax.Array, key_index: np.ndarray, n: int) -> jax.Array:
+def interpolate_keys(key_t: np.ndarray, key_index: np.ndarray, n: int) -> np.ndarray:
     """Piecewise-linear interpolation of key-frame coordinates ``(K, k)`` to all ``n`` frames."""
     frames = np.arange(n)
     right = np.clip(np.searchsorted(key_index, frames, side="right"), 1, len(key_index) - 1)
     left = right - 1
     if len(key_index) == 1:
-        return jnp.repeat(key_t[:1], n, axis=0)
+        return np.repeat(key_t[:1], n, axis=0)
     span = key_index[right] - key_index[left]
     w = np.clip((frames - key_index[left]) / span, 0.0, 1.0)[:, None].astype(np.float32)
     return key_t[left] * (1 - w) + key_t[right] * w
