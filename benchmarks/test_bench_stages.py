@@ -84,9 +84,8 @@ def test_ik_decode(benchmark, load_data, relative, frames, k):
     targets = jaxmoc.global_positions(m)[:, list(ends)]
 
     def run():
-        r = solve_ik(model, kin, ends, m.root_positions, m.rotations[:, 0], targets, height=m.skeleton.height())
-        r.t.block_until_ready()
-        return r
+        # NumPy results: the solve has finished when it returns
+        return solve_ik(model, kin, ends, m.root_positions, m.rotations[:, 0], targets, height=m.skeleton.height())
 
     start = time.perf_counter()
     r = run()
