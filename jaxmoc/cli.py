@@ -334,7 +334,9 @@ def _demo(args) -> int:
     from .rate import choose_settings
 
     start = time.perf_counter()
-    chosen = choose_settings(motion, args.target_distortion, None)
+    progress = _progress_bar(args, "rate control")
+    chosen = choose_settings(motion, args.target_distortion, None, on_trial=_trial_note(progress))
+    progress.close()
     folder.mkdir(parents=True, exist_ok=True)
     atomic_write(jmoc, chosen.encoded.data, force=args.force, inputs=(source,))
     print(f"  chose k = {chosen.encoded.settings.geodesics}, {chosen.encoded.settings.end_joints} end joints, "
@@ -462,7 +464,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="the main job on the bundled sample: compress, decode, measure")
     p.add_argument("--output", default="jaxmoc-demo", help="folder for the .jmoc and decoded .bvh (default jaxmoc-demo)")
     p.add_argument("--target-distortion", type=float, default=5.1, help="distortion target (default 5.1, the paper's)")
-    p.add_argument("--force", action="store_true", help="overwrite earlier demo output")
+    _add_run_flags(p)
     p.set_defaults(run=_demo)
     return parser
 
