@@ -1,5 +1,6 @@
 """IK in geodesic coordinates on a real clip: exact targets, real targets, bad targets (gradients: test_research)."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -7,6 +8,7 @@ import pytest
 
 import jaxmoc
 from jaxmoc.ik import CONVERGED, INVALID_TARGET, MAX_STEPS, EndPointResidual, IKOptions, IKSolver, Status, solve_frames, solve_ik
+from jaxmoc.ik.solve import dense_jacobian
 from jaxmoc.kinematics import Kinematics
 from jaxmoc.pga import PoseModel
 
@@ -85,7 +87,7 @@ def test_statuses_have_names():
     assert (CONVERGED, MAX_STEPS, INVALID_TARGET) == (0, 1, 3)
     with pytest.raises(ValueError, match="linear_solver"):
         IKSolver(linear_solver="lu")
-    with pytest.raises(ValueError, match="jac"):
+    with pytest.raises(ValueError, match="'dense', 'fwd' or 'bwd'"):
         IKSolver(jac="central")
 
 
@@ -131,7 +133,8 @@ def test_a_step_budget_takes_exactly_the_steps_of_a_static_max_steps(setup):
     @jax.jit
     def static_thirty(t0, p, q, x):
         def one(t, p, q, x):
-            sol = optx.least_squares(residual, solver.optimistix(), t, args=(p, q, x, None), max_steps=30, throw=False)
+            sol = optx.least_squares(dense_jacobian(residual), solver.optimistix(), t, args=(p, q, x, None),
+                                     max_steps=30, throw=False, options={"jac": "fwd"})
             return sol.value, sol.result == optx.RESULTS.successful, sol.stats["num_steps"]
         return jax.vmap(one)(t0, p, q, x)
 
@@ -181,3 +184,27 @@ def test_solve_ik_refuses_a_trace_and_options_refuse_bad_budgets(setup):
     for bad in (-1, 1.5, True, 10**6):
         with pytest.raises(ValueError, match="refine_steps"):
             IKOptions(refine_steps=bad)
+
+
+def test_the_dense_jacobian_residual_has_the_residuals_derivatives(setup):
+    """``jac="dense"`` (the default) hands optimistix the residual with a materialized Jacobian as
+    its JVP: its derivatives in t, in the targets and in the model's arrays are the residual's own."""
+    m, model, kin, ends, positions = setup
+    residual = EndPointResidual(model, kin, tuple(ends), (0,), float(m.skeleton.height()), prior=0.02)
+    t = model.encode(jnp.asarray(m.rotations[40:41, 1:], jnp.float32))[0] + 0.1
+    frame = (jnp.asarray(m.root_positions[40], jnp.float32), jnp.asarray(m.rotations[40, :1], jnp.float32),
+             jnp.asarray(positions[40, list(ends)], jnp.float32), None)
+
+    @eqx.filter_jit
+    def derivatives(r, t, frame, use_dense: bool):
+        """The value, d/dt forward and reverse, d/d(targets), and the gradient in the model's geodesics."""
+        wrap = dense_jacobian if use_dense else (lambda f: f)
+        f = wrap(r)
+        of_target = jax.jacfwd(lambda x: f(t, (frame[0], frame[1], x, None)))(frame[2])
+        of_model = jax.grad(lambda r2: jnp.sum(wrap(r2)(t, frame) ** 2))(r)
+        return f(t, frame), jax.jacfwd(f)(t, frame), jax.jacrev(f)(t, frame), of_target, of_model.model.geodesics
+
+    got, want = derivatives(residual, t, frame, True), derivatives(residual, t, frame, False)
+    np.testing.assert_array_equal(np.asarray(got[0]), np.asarray(want[0]))
+    for g, w in zip(got[1:], want[1:]):
+        np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=1e-4, atol=1e-6)
