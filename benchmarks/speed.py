@@ -200,7 +200,7 @@ def write_markdown(results: dict) -> None:
         lines += ["## Start-up: `jaxmoc decompress` of a 1000-frame file (k = 12) in a new process", "",
                   "| caches | wall s |", "|---|---|",
                   f"| cold (empty cache folder) | {s['cold_s']:.1f} |",
-                  f"| warm compilation cache, no stored programs (the previous version's best) | {s['warm_xla_cache_only_s']:.1f} |",
+                  f"| warm compilation cache, no stored programs (the solve is traced) | {s['warm_xla_cache_only_s']:.1f} |",
                   f"| warm, stored programs (best of 3) | {s['warm_s']:.2f} |", "",
                   f"Importing `jaxmoc.cli` and `jaxmoc.codec` alone: {s['import_s']:.2f} s. Stored programs: "
                   f"{s['stored_program_bytes'] / 1e3:.0f} KB.", ""]

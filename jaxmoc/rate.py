@@ -17,8 +17,8 @@ Search, measured on real decodes (DESIGN.md §4 distortion, end-joint max error 
 3. the smallest encoding found wins.
 
 Fields named in ``fixed`` keep the base settings' values. Each trial is one encode and one decode
-(about 0.3 s for a thousand frames after compile; ``k`` is padded to buckets of 4, so the solve
-compiles once per bucket).
+(about 0.25 s for a thousand frames after compile; ``k`` is padded to buckets of 4, so the solve
+compiles once per bucket, and every step budget shares that executable).
 """
 
 from __future__ import annotations
