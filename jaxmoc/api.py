@@ -60,28 +60,24 @@ def encode_motion(motion: Motion, settings: CodecSettings | None = None, *, fixe
         return encode(motion, settings)
     candidates, refusals = [], []
     searches = [r for r in ("bounded", "pga") if representation in ("auto", r)]
-    done = 0  # trials of the searches before this one
+    reported: dict[str, int] = {}  # trials each search has reported (a search that failed included)
 
     def follow(search: str):
+        """``on_trial`` for one search: its trials numbered after those of the searches before it."""
         if on_trial is None:
             return None
+        before = sum(reported.values())  # the searches run one after the other
         later = sum(PLANNED_TRIALS[r] for r in searches[searches.index(search) + 1:])
 
         def report(trial: dict, planned: int) -> None:
-            nonlocal done
-            on_trial({**trial, "index": done + trial["index"]}, done + planned + later)
+            reported[search] = trial["index"]
+            on_trial({**trial, "index": before + trial["index"]}, before + planned + later)
 
         return report
 
-    def finished(result) -> None:
-        nonlocal done
-        done += len(result.trials)
-
     if representation in ("auto", "bounded"):
         try:
-            bounded = choose_bound(motion, **targets, on_trial=follow("bounded"))
-            finished(bounded)
-            candidates.append(bounded.encoded)
+            candidates.append(choose_bound(motion, **targets, on_trial=follow("bounded")).encoded)
         except JaxmocError as e:
             if representation == "bounded":
                 raise

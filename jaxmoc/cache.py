@@ -91,13 +91,14 @@ def executable(name: str, fn: Callable, args: tuple, static=()) -> Callable:
     import jax
     from jax import export
 
-    key = _key(name, static, args)
+    # the dtypes JAX will trace with (float64 is float32 unless x64 is on): what the stored program holds
+    structs = jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, jax.dtypes.canonicalize_dtype(a.dtype)), args)
+    key = _key(name, static, structs)
     with _lock:
         if key in _memory:
             _memory.move_to_end(key)
             ExecutableStats.memory += 1
             return _memory[key]
-    structs = jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), args)
     program = _load(key, structs) if _store is not None else None
     if program is None:
         program = export.export(jax.jit(fn))(*structs)
@@ -116,8 +117,11 @@ def _key(name: str, static, args) -> str:
     import jax
 
     leaves, tree = jax.tree.flatten(args)
+    # precision flags and the backend are read at every call: a process may change them
+    flags = (str(jax.config.jax_enable_x64), str(jax.config.jax_default_matmul_precision), jax.default_backend())
     h = hashlib.sha256()
-    for part in (name, repr(static), str(tree), *(f"{tuple(x.shape)}{x.dtype}" for x in leaves), _environment()):
+    for part in (name, repr(static), str(tree), *(f"{tuple(x.shape)}{x.dtype}" for x in leaves), *flags,
+                 _environment()):
         h.update(part.encode())
         h.update(b"\0")
     return h.hexdigest()
@@ -127,7 +131,7 @@ _environment_text: str | None = None
 
 
 def _environment() -> str:
-    """Versions, backend, precision flags and a digest of jaxmoc's source: what else selects a program."""
+    """Versions, the device and a digest of jaxmoc's source: what else selects a program (read once)."""
     global _environment_text
     if _environment_text is None:
         import equinox
@@ -143,8 +147,7 @@ def _environment() -> str:
             source.update(file.read_bytes())
         _environment_text = "|".join([
             jax.__version__, jaxlib.__version__, equinox.__version__, lineax.__version__, optimistix.__version__,
-            device.platform, device.device_kind, str(jax.config.jax_enable_x64),
-            str(jax.config.jax_default_matmul_precision), source.hexdigest()])
+            device.platform, device.device_kind, source.hexdigest()])
     return _environment_text
 
 
@@ -160,28 +163,36 @@ def _load(key: str, structs):
 
     path = _path(key)
     try:
+        seen = _identity(path)
         data = path.read_bytes()
     except OSError:
         return None
     payload = data[len(MAGIC) + _DIGEST:]
     if not (data.startswith(MAGIC) and hashlib.sha256(payload).digest() == data[len(MAGIC):len(MAGIC) + _DIGEST]):
-        return _reject(path)
+        return _reject(path, seen)
     try:
         program = export.deserialize(bytearray(payload))
         leaves, tree = jax.tree.flatten((tuple(structs), {}))
         if program.in_tree != tree or tuple(program.in_avals) != tuple(jax.core.ShapedArray(s.shape, s.dtype)
                                                                         for s in leaves):
-            return _reject(path)
+            return _reject(path, seen)
     except Exception:  # not a program this jax can read: rebuild it, never run it
-        return _reject(path)
+        return _reject(path, seen)
     ExecutableStats.loaded += 1
     return program
 
 
-def _reject(path: Path):
+def _identity(path: Path) -> tuple:
+    st = path.stat()
+    return st.st_ino, st.st_mtime_ns, st.st_size
+
+
+def _reject(path: Path, seen: tuple):
+    """Delete the refused file, unless another process has replaced it since it was read."""
     ExecutableStats.rejected += 1
     try:
-        path.unlink()
+        if _identity(path) == seen:
+            path.unlink()
     except OSError:
         pass
     return None

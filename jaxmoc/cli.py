@@ -14,6 +14,7 @@ import os
 import re
 import sys
 import time
+import unicodedata
 from pathlib import Path
 
 from .cache import enable_compilation_cache
@@ -170,9 +171,10 @@ def _jobs(args, verb: str, suffix_of) -> list[tuple[Path, Path]]:
     outputs, seen = [], {}
     for source in sources:
         out = folder / (source.stem + suffix_of(source))
-        if out in seen:
-            raise JaxmocError(f"{source}: its output {out} would also be {seen[out]}'s; give them different names")
-        seen[out] = source
+        name = unicodedata.normalize("NFC", os.path.normcase(out.stem)).casefold()  # as a case-blind disk sees it
+        if name in seen:
+            raise JaxmocError(f"{source}: its output {out} would also be {seen[name]}'s; give them different names")
+        seen[name] = source
         outputs.append(out)
     _check_folder(folder, outputs, args.force, (*sources, skeleton), verb)
     return list(zip(sources, outputs))
@@ -192,14 +194,22 @@ def _each(args, jobs, work) -> int:
             progress.update(i, note=source.name)
         try:
             line = work(source, out, progress, f"{source.name}: " if many else "")
-        except (JaxmocError, OSError) as e:
+        except Exception as e:  # with many files, one file's failure, whatever it is, spares the others
+            progress.clear()
             if not many:
-                progress.clear()
                 raise
             failed += 1
-            progress.print(f"jaxmoc: error: {_one_line(e.for_cli() if isinstance(e, JaxmocError) else _os_error(e))}",
-                           file=sys.stderr)
+            if isinstance(e, JaxmocError):
+                message = e.for_cli()
+            elif isinstance(e, OSError):
+                message = _os_error(e)
+            else:
+                message = f"{source}: {type(e).__name__}: {e}"
+            progress.print(f"jaxmoc: error: {_one_line(message)}", file=sys.stderr)
             continue
+        except KeyboardInterrupt:
+            progress.clear()
+            raise
         progress.print(line)
     if many:
         progress.update(len(jobs), note=f"{len(jobs) - failed} written" + (f", {failed} failed" if failed else ""))

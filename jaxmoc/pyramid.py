@@ -323,6 +323,8 @@ def from_codes(
         coarse = xp.asarray(coarse, xp.float32) * coarse_step
         if space == "quaternion":
             coarse = quat.exp(jnp.asarray(coarse))
+    else:
+        coarse = xp.asarray(coarse, xp.float32)
     details = []
     for i, codes in enumerate(detail_codes):
         odd = sizes[levels - 1 - i] - sizes[levels - i]

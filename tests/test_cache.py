@@ -120,3 +120,13 @@ def test_an_unwritable_store_costs_only_a_trace(tmp_path, monkeypatch):
     monkeypatch.setattr(cache, "_memory", collections.OrderedDict())
     for got, want in zip(fresh()(X, Y), expected()):
         np.testing.assert_array_equal(np.asarray(got), want)
+
+
+def test_float64_arguments_are_keyed_and_checked_as_jax_traces_them(store):
+    """Without x64, JAX traces float64 as float32: the stored program must be found again, not
+    refused for its float32 signature and rebuilt in every process."""
+    args64 = (jax.ShapeDtypeStruct((4, 3), np.float64), jax.ShapeDtypeStruct((3,), np.float64))
+    fresh(args=args64)
+    b, l, r = counts()
+    fresh(args=args64)
+    assert counts() == (b, l + 1, r)

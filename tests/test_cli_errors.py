@@ -434,6 +434,32 @@ def c_amc_frame_numbers_skip(tmp, data, mp):
     return ["info", amc, "--skeleton", asf], (f"{amc}:{third}: ", "frame number 4 after frame 2 skips")
 
 
+def c_many_files_whose_names_differ_only_in_case(tmp, data, mp):
+    """A case-blind disk would write both to one file: refused before any work."""
+    (tmp / "a").mkdir()
+    (tmp / "b").mkdir()
+    first, second = tmp / "a" / "Walk.bvh", tmp / "b" / "walk.bvh"
+    shutil.copyfile(WALK, first)
+    shutil.copyfile(WALK, second)
+    return ["compress", first, second, "--output-dir", tmp / "out"], (str(second), "different names")
+
+
+def c_many_files_into_a_folder_that_is_a_file(tmp, data, mp):
+    (tmp / "out").write_text("a file")
+    return ["compress", _walk(tmp), "--output-dir", tmp / "out"], (str(tmp / "out"), "not a directory")
+
+
+def c_many_files_one_output_exists(tmp, data, mp):
+    (tmp / "out").mkdir()
+    (tmp / "out" / "walk.jmoc").write_bytes(b"keep")
+    return ["compress", _walk(tmp), "--output-dir", tmp / "out"], (str(tmp / "out" / "walk.jmoc"), "--force")
+
+
+def c_many_files_without_a_folder(tmp, data, mp):
+    return ["decompress", _jmoc(tmp, data), _jmoc(tmp, data, "b.jmoc"), _jmoc(tmp, data, "c.jmoc")], \
+        "IN OUT, or IN... --output-dir DIR"
+
+
 CASES = {name[2:].replace("_", "-"): case for name, case in dict(globals()).items() if name.startswith("c_")}
 
 

@@ -239,7 +239,8 @@ class EndPointResidual(eqx.Module):
 
 
 def dense_jacobian(residual):
-    """``residual`` (a function ``(t, args) -> r``) whose JVP in ``t`` is a dense Jacobian.
+    """``residual`` (an equinox Module ``(t, args) -> r``, ``t`` of shape ``(k,)``) whose JVP in ``t``
+    is a dense Jacobian.
 
     optimistix's forward mode hands lineax the *linearized* residual; the normal equations then
     evaluate it and its transpose once per coordinate, every step. Here the JVP builds the ``(R, k)``
@@ -279,8 +280,7 @@ def _dense_call_jvp(primals, tangents):
             return r(t, a)
 
         primal_others = (residual, args)
-        tangent_others = jax.tree.map(lambda z, x: jnp.zeros_like(x) if isinstance(z, SymbolicZero) else z,
-                                      (d_residual, d_args), primal_others,
+        tangent_others = jax.tree.map(lambda z: None if isinstance(z, SymbolicZero) else z, (d_residual, d_args),
                                       is_leaf=lambda z: isinstance(z, SymbolicZero))
         out = out + eqx.filter_jvp(of_others, primal_others, tangent_others)[1]
     return value, out
@@ -292,7 +292,7 @@ def solve_frames(residual: EndPointResidual, solver: IKSolver, max_steps, t0, ro
     """LM vmapped over a batch of frames: ``(C, k)`` starts -> ``(t (C, k), status (C,), steps (C,))``.
 
     Shapes: ``root_p (C, 3)``, ``root_q (C, F, 4)``, ``targets (C, E, 3)``, ``translations
-    (C, J, 3)`` or None; ``max_steps`` the step budget, an int or a ``()`` or ``(C,)`` int array
+    (C, J, 3)`` or None; ``max_steps`` the step budget (at most :data:`STEP_CAP`), an int or a ``()`` or ``(C,)`` int array
     (data, see :class:`StepBudget`: one executable per shape and solver, whatever the budget).
     ``status`` holds :class:`Status` values. A frame with a non-finite target or root is solved
     against its own start pose (zero residual), so no NaN spreads, and reported ``INVALID_TARGET``.
