@@ -78,7 +78,9 @@ class IKOptions:
             function, what files before it store) or ``"bwd"`` (reverse mode).
         linear_solver: ``"cholesky"`` (normal equations, k x k) or ``"qr"`` (optimistix's default).
         key_steps: step budget of the key-frame solve in coarse-to-fine mode; a key frame still
-            unconverged then goes on converging in the refinement.
+            unconverged then goes on converging in the refinement. 10 for new files (files before
+            store 15): measured faster and no worse, the decoded d 4.01 against 4.23 on the walk,
+            3.89 against 4.14 on 05_20 and 6.04 against 6.08 on 94_01 (k = 12, same files).
         polish_rounds: after the refinement, up to this many more rounds of ``refine_steps``
             for the frames that have not converged yet (only those frames are solved again).
     """
@@ -92,7 +94,7 @@ class IKOptions:
     chunk: int = 256
     jac: str = "dense"
     linear_solver: str = "cholesky"
-    key_steps: int = 15
+    key_steps: int = 10
     polish_rounds: int = 0
 
     def __post_init__(self):
