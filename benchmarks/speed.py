@@ -167,22 +167,19 @@ def files(work: Path) -> dict:
     jaxmoc_cli("decompress", *sorted((work / "warmup").iterdir()), "-O", work / "warmup-out", cache=cache)
     row = {"files": len(inputs), "frames": 0}
     row["compress_one_call_s"], _ = jaxmoc_cli("compress", *inputs, "-O", one, *flags, cache=cache)
+    (work / "each").mkdir()
+    (work / "each-out").mkdir()
     row["compress_call_per_file_s"] = sum(jaxmoc_cli("compress", p, work / "each" / f"{p.stem}.jmoc", *flags,
-                                                     cache=cache)[0] for p in _mk(work / "each", inputs))
+                                                     cache=cache)[0] for p in inputs)
     jmocs = sorted(one.iterdir())
     row["decompress_one_call_s"], _ = jaxmoc_cli("decompress", *jmocs, "-O", work / "one-out", cache=cache)
     row["decompress_call_per_file_s"] = sum(
-        jaxmoc_cli("decompress", j, _out(work / "each-out", j), cache=cache)[0] for j in _mk(work / "each-out", jmocs))
+        jaxmoc_cli("decompress", j, _out(work / "each-out", j), cache=cache)[0] for j in jmocs)
     import jaxmoc
 
     row["frames"] = sum(jaxmoc.load(p).num_frames for p in inputs)
     print(row, flush=True)
     return row
-
-
-def _mk(folder: Path, items):
-    folder.mkdir(parents=True, exist_ok=True)
-    return items
 
 
 def _out(folder: Path, jmoc: Path) -> Path:

@@ -90,6 +90,18 @@ def _os_error(e: OSError) -> str:
     return f"{name}: {reason}"
 
 
+def _error_line(e: BaseException, source=None) -> str:
+    """The one line ``jaxmoc: error: ...`` for a failure (``source`` names the file for an
+    unexpected exception, which has no path of its own)."""
+    if isinstance(e, JaxmocError):
+        message = e.for_cli()
+    elif isinstance(e, OSError):  # disk full, permission, a file gone: still one line naming the path
+        message = _os_error(e)
+    else:
+        message = f"{source}: {type(e).__name__}: {e}"
+    return f"jaxmoc: error: {_one_line(message)}"
+
+
 def _progress_bar(args, label: str, total=None):
     """The command's progress line (stderr, on a terminal only, never with ``--quiet``)."""
     from .progress import Progress
@@ -199,13 +211,7 @@ def _each(args, jobs, work) -> int:
             if not many:
                 raise
             failed += 1
-            if isinstance(e, JaxmocError):
-                message = e.for_cli()
-            elif isinstance(e, OSError):
-                message = _os_error(e)
-            else:
-                message = f"{source}: {type(e).__name__}: {e}"
-            progress.print(f"jaxmoc: error: {_one_line(message)}", file=sys.stderr)
+            progress.print(_error_line(e, source), file=sys.stderr)
             continue
         except KeyboardInterrupt:
             progress.clear()
@@ -244,22 +250,23 @@ def _decompress(args) -> int:
     from .codec import decode, read_sections
     from .io import save
 
-    headers = {}
+    contents, headers = {}, {}  # each .jmoc is read once (they are small) and its header checked before any decode
 
     def header(path):
         if path not in headers:
-            headers[path] = read_sections(path.read_bytes(), path)[1]
+            contents[path] = path.read_bytes()
+            headers[path] = read_sections(contents[path], path)[1]
         return headers[path]
 
     # in a folder, each motion is written in its source's format (AMC + ASF for ASF skeletons)
-    jobs = _jobs(args, "decompress", lambda path: ".amc" if header(_input(path))["format"] == "asf" else ".bvh")
+    jobs = _jobs(args, "decompress", lambda path: ".amc" if header(path)["format"] == "asf" else ".bvh")
     for path, out in jobs:
-        _require_asf(header(path), path, out)  # every header is read, and checked, before any decode
+        _require_asf(header(path), path, out)
     frames = tuple(args.frames) if args.frames else None
 
     def work(path, out, progress, prefix):
         progress.update(progress.done, note=f"{prefix}decoding")
-        decoded = decode(path.read_bytes(), path, frames=frames)
+        decoded = decode(contents.pop(path), path, frames=frames)
         written = save(decoded.motion, out, force=args.force, inputs=(path,))
         return f"{path} -> {', '.join(map(str, written))}: {decoded.motion.num_frames} frames in {decoded.decode_s:.2f} s"
 
@@ -486,11 +493,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.command != "info":
             enable_compilation_cache()
         return args.run(args)
-    except JaxmocError as e:
-        print(f"jaxmoc: error: {_one_line(e.for_cli())}", file=sys.stderr)
-        return 2
-    except OSError as e:  # disk full, permission, a file gone: still one line naming the path
-        print(f"jaxmoc: error: {_one_line(_os_error(e))}", file=sys.stderr)
+    except (JaxmocError, OSError) as e:
+        print(_error_line(e), file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("jaxmoc: interrupted", file=sys.stderr)

@@ -89,7 +89,10 @@ class Kinematics(eqx.Module):
 
     def positions(self, root_position, rotations, translations=None) -> jax.Array:
         """Global positions ``(..., M, 3)`` of all joints then all End Sites (see :meth:`transforms`)."""
-        g, p = self.transforms(root_position, rotations, translations)
+        return self.points(*self.transforms(root_position, rotations, translations))
+
+    def points(self, g, p) -> jax.Array:
+        """All ``M`` points ``(..., M, 3)`` from :meth:`transforms`' global rotations and joint positions."""
         if not self.end_site_parents:
             return p
         parents = np.asarray(self.end_site_parents)

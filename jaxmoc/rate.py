@@ -102,12 +102,13 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
                 and (max_end_joint_error_cm is None or end_max <= slack * max_end_joint_error_cm)
                 and (max_error_cm is None or all_max <= slack * max_error_cm))
 
-    remaining_bisections = 0  # trials still planned once the k probes are done
+    remaining_bisections = None  # trials still planned, once the k probes are done
 
     def planned_after() -> int:
-        return max(remaining_bisections, 0) if probing_done else PLANNED_TRIALS["pga"] - len(trials)
+        if remaining_bisections is None:
+            return max(PLANNED_TRIALS["pga"] - len(trials), 0)
+        return remaining_bisections
 
-    probing_done = False
     skel = motion.skeleton
     n_leaves = len(skel.leaves())
     presets = [base.end_joints] if "end_joints" in fixed else (
@@ -134,7 +135,7 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
         if not feasible_k and fallback:
             presets.append(fallback.pop(0))  # too few end joints for this target: add more
         drops = [base.drop_levels] if "drop_levels" in fixed else DROP_CANDIDATES
-        probing_done, remaining_bisections = True, len(feasible_k) * len(drops) * bisection_steps
+        remaining_bisections = len(feasible_k) * len(drops) * bisection_steps
         for k in feasible_k:
             for drop in drops:
                 low, high = 0.0, math.log(40.0)  # log of the step scale: 1x to 40x the base steps

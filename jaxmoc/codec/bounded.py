@@ -212,8 +212,8 @@ class _Tracks:
         return self.project(i - 1, samples) if 1 <= i <= self.joints else samples
 
     def code(self, i: int, step: float):
-        """``(codes, reconstruction)`` of track ``i`` at ``step`` (closed loop, float64)."""
-        step = float(stored_steps(step)[0])
+        """``(codes, reconstruction)`` of track ``i`` at ``step``, a stored step (closed loop, float64)."""
+        step = float(step)
         samples, space = self.samples[i]
         pyramid, codes = analyze(samples, self.levels, space, coarse_step=step, detail_step=step)
         return codes, self._reconstruction(i, np.asarray(synthesize(pyramid)))
@@ -307,7 +307,7 @@ class _Tracks:
                 for k in range(3):
                     other = codes[g][over, b].copy()
                     other[:, k] += np.where(exact[:, k] > other[:, k], 1, -1)
-                    now = errors.frame_errors()[over]
+                    now = errors.frame_errors(over)
                     change(g, b, k, over, other, lambda e: (now > bound) & (e < now))
         for fraction in passes:
             for g, b in order:
@@ -576,6 +576,7 @@ def _pack(motion: Motion, skeleton: Skeleton, animated, levels: int, steps: np.n
           measured_cm: float) -> bytes:
     """The file: per-track steps (root, each joint's rotation, each animated translation) in the header."""
     j = skeleton.num_joints
+    stored = stored_steps(steps)
     layout = Layout.bounded(motion.num_frames, levels, skeleton.num_joints, len(animated))
     flat = layout.flatten(np.zeros(0, np.int64), np.zeros(0, np.int64), codes)
     meta = {
@@ -587,9 +588,8 @@ def _pack(motion: Motion, skeleton: Skeleton, animated, levels: int, steps: np.n
         "bound_cm": bound_cm,
         "encoder_max_error_cm": float(f"{measured_cm:.6g}"),
         "tracks": {"levels": levels,
-                   "steps": {"root": float(stored_steps(steps)[0]),
-                             "rotations": [float(x) for x in stored_steps(steps[1 : 1 + j])],
-                             "translations": [float(x) for x in stored_steps(steps[1 + j :])]},
+                   "steps": {"root": float(stored[0]), "rotations": [float(x) for x in stored[1 : 1 + j]],
+                             "translations": [float(x) for x in stored[1 + j :]]},
                    "animated": list(animated), "translations": motion.joint_translations is not None},
     }
     sections = [(b"META", json.dumps(meta, separators=(",", ":")).encode()),

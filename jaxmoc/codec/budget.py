@@ -65,8 +65,8 @@ class FrameErrors:
         self.rotations = np.array(rotations, np.float64)
         self.translations = None if translations is None else np.array(translations, np.float64)
         self.root = np.array(root, np.float64)
-        self.globals, _ = kinematics.transforms(self.root, self.rotations, self.translations)
-        self.positions = kinematics.positions(self.root, self.rotations, self.translations)
+        self.globals, joints = kinematics.transforms(self.root, self.rotations, self.translations)
+        self.positions = kinematics.points(self.globals, joints)
         self.reference = np.asarray(reference, np.float64)
         self.errors = np.linalg.norm(self.positions - self.reference, axis=-1)
         self._below, self._subtree = _subtrees(skeleton)
@@ -76,9 +76,9 @@ class FrameErrors:
         self._still_rotated = [np.setdiff1d(every, b) for b in self._below]
         self._still_translated = [np.setdiff1d(every, np.append(b, a)) for a, b in enumerate(self._below)]
 
-    def frame_errors(self) -> np.ndarray:
-        """``(n,)`` each frame's largest point error, file units."""
-        return self.errors.max(axis=1)
+    def frame_errors(self, rows=None) -> np.ndarray:
+        """``(n,)`` each frame's largest point error, file units (or ``(len(rows),)`` at ``rows``)."""
+        return (self.errors if rows is None else self.errors[rows]).max(axis=1)
 
     def _propose(self, rows, points, positions, others, joint, local, turn=None) -> Proposal:
         """The proposal whose ``points`` move to ``positions`` at ``rows``; ``others`` are the points

@@ -343,9 +343,8 @@ def _compiled(name: str, body, residual: EndPointResidual, solver: IKSolver, arg
     def run(leaves, *frame_args):
         return body(eqx.combine(jax.tree.unflatten(tree, leaves), static), solver, *frame_args)
 
-    structs = jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), (leaves, *args))
     # the treedef string holds every static field; the static part's leaves are any other non-array values
-    compiled = executable(name, run, structs, static=(str(tree), repr(jax.tree.leaves(static)), solver))
+    compiled = executable(name, run, (leaves, *args), static=(str(tree), repr(jax.tree.leaves(static)), solver))
     return lambda *frame_args: [np.asarray(x) for x in compiled(leaves, *frame_args)]
 
 
