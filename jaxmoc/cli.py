@@ -28,6 +28,7 @@ _WRITES = {
     "decompress": (".bvh", ".amc"),
     "edit": (".jmoc", ".bvh", ".amc"),
     "eval --plot": (".png", ".svg", ".pdf"),
+    "view": (".html", ".htm"),
 }
 
 
@@ -398,6 +399,24 @@ def _edit(args) -> int:
     return 0
 
 
+def _view(args) -> int:
+    from .viewer import view
+
+    source = _input(args.input)
+    compare = _input(args.compare) if args.compare else None
+    skeleton = _input(args.skeleton) if args.skeleton else None
+    inputs = tuple(p for p in (source, compare, skeleton) if p is not None)
+    out = _output(args.output or f"{source.stem}.html", args.force, inputs, "view")
+    frames = tuple(args.frames) if args.frames else None
+    page = view(source, compare, skeleton=skeleton, frames=frames, title=args.title,  # validated before it is written
+                error_scale_cm=args.error_scale)
+    page.save(out, args.force, inputs=inputs)
+    shown = f"frames {frames[0]}..{frames[1] - 1}" if frames else "all frames"
+    against = f" against {compare}" if compare else ""
+    print(f"{source}{against} -> {out}: {len(page.encode('utf-8'))} bytes, {shown}; open it in a browser (works offline)")
+    return 0
+
+
 def _info_jmoc(path) -> None:
     from .codec import describe_file
 
@@ -477,6 +496,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--blend", type=int, default=10, help="frames to ease in and out of the range (default 10)")
     p.add_argument("--force", action="store_true", help="overwrite the output")
     p.set_defaults(run=_edit)
+
+    p = sub.add_parser("view", help="write a self-contained HTML page that plays a motion in 3D "
+                                    "(with --compare, beside its original, bones coloured by error)")
+    p.add_argument("input", metavar="FILE", help="a .jmoc (decoded for the page), .bvh or .amc")
+    p.add_argument("--compare", metavar="ORIGINAL", help="the motion FILE was made from (.bvh or .amc): shown beside it, "
+                                                         "errors coloured")
+    p.add_argument("--output", "-o", metavar="PAGE.html", help="the page to write (default: FILE's name with .html, here)")
+    p.add_argument("--skeleton", help="ASF skeleton for AMC files (default: the ASF beside the AMC)")
+    p.add_argument("--frames", nargs=2, type=int, metavar=("START", "STOP"), help="show frames START..STOP-1 only")
+    p.add_argument("--error-scale", type=float, metavar="CM",
+                   help="error at the top of the colour scale (default: the largest, rounded up)")
+    p.add_argument("--title", help="the page's title (default: FILE's name)")
+    p.add_argument("--force", action="store_true", help="overwrite the page")
+    p.set_defaults(run=_view)
 
     p = sub.add_parser("demo", help="the main job on the bundled sample: compress, decode, measure")
     p.add_argument("--output", default="jaxmoc-demo", help="folder for the .jmoc and decoded .bvh (default jaxmoc-demo)")

@@ -1,4 +1,5 @@
-"""Pictures (matplotlib, the ``plot`` extra): skeletons, trajectories, rate-distortion, per-joint error.
+"""Pictures (matplotlib, the ``plot`` extra): skeletons, trajectories, rate-distortion, per-joint error;
+and :func:`view`, the interactive viewer page (:mod:`jaxmoc.viewer`, no matplotlib needed).
 
 Every helper takes arrays or motions and returns the matplotlib ``Figure``; ``path`` writes it (PNG
 or anything matplotlib saves) atomically, refusing to overwrite unless ``force``. Outside a Jupyter
@@ -12,9 +13,10 @@ import io as _io
 import numpy as np
 
 from .errors import JaxmocError
+from .viewer import view
 
 __all__ = ["skeleton_figure", "trajectories_figure", "rate_distortion_figure", "joint_error_figure",
-           "PAPER_POINTS"]
+           "PAPER_POINTS", "view"]
 
 #: Tournier et al. 2009, Table 1: (label, distortion, ratio).
 PAPER_POINTS = [("paper: slow walk", 5.1, 182), ("paper: varied", 7.1, 118), ("paper: breakdance", 5.1, 97)]

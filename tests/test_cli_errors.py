@@ -460,6 +460,68 @@ def c_many_files_without_a_folder(tmp, data, mp):
         "IN OUT, or IN... --output-dir DIR"
 
 
+def c_view_suffix(tmp, data, mp):
+    return ["view", _jmoc(tmp, data), "-o", tmp / "page.png"], (str(tmp / "page.png"), "must end in .html")
+
+
+def c_view_default_page_exists(tmp, data, mp):
+    (tmp / "walk.html").write_text("keep")  # the default page name, in the current folder
+    return ["view", _jmoc(tmp, data)], ("walk.html", "--force")
+
+
+def c_view_page_is_the_original(tmp, data, mp):
+    walk = _walk(tmp)
+    return ["view", _jmoc(tmp, data), "--compare", walk, "-o", walk], (str(walk), "input")
+
+
+def c_view_dir_readonly(tmp, data, mp):
+    (tmp / "ro").mkdir()
+    _deny(mp, tmp / "ro", os.W_OK)
+    return ["view", _jmoc(tmp, data), "-o", tmp / "ro" / "page.html"], tmp / "ro"
+
+
+def c_view_input_missing(tmp, data, mp):
+    return ["view", tmp / "gone.jmoc"], tmp / "gone.jmoc"
+
+
+def c_view_jmoc_flipped_byte(tmp, data, mp):
+    flipped = bytearray(data)
+    flipped[len(flipped) // 2] ^= 0x40
+    jmoc = _jmoc(tmp, bytes(flipped))
+    return ["view", jmoc], f"{jmoc} at byte"
+
+
+def c_view_original_truncated(tmp, data, mp):
+    lines, start = _motion_lines(WALK)
+    bad = tmp / "trunc.bvh"
+    bad.write_text("".join(lines[: start + 600]))  # says 1247 frames, holds 600
+    return ["view", _jmoc(tmp, data), "--compare", bad], f"{bad}:"
+
+
+def c_view_original_of_another_skeleton(tmp, data, mp):
+    amc, asf = _run_amc_with(tmp, lambda t: t)
+    return ["view", _jmoc(tmp, data), "--compare", amc], (f"{amc}: its joint 0 is 'root'", "'Hips'")
+
+
+def c_view_original_with_other_frames(tmp, data, mp):
+    short = tmp / "walk1000.bvh"
+    jaxmoc.save(jaxmoc.load(WALK).slice(0, 1000), short)
+    return ["view", _jmoc(tmp, data), "--compare", short], (f"{short}: 1000 frames", "has 1247")
+
+
+def c_view_jmoc_as_original(tmp, data, mp):
+    jmoc = _jmoc(tmp, data)
+    return ["view", jmoc, "--compare", jmoc], (str(jmoc), "is a motion file")
+
+
+def c_view_frames_outside(tmp, data, mp):
+    return ["view", _jmoc(tmp, data), "--frames", "1200", "1300"], "--frames 1200 1300: not inside the clip's 0..1247"
+
+
+def c_view_error_scale_negative(tmp, data, mp):
+    return ["view", _jmoc(tmp, data), "--compare", _walk(tmp), "--error-scale", "-2"], "--error-scale must be a positive"
+
+
 CASES = {name[2:].replace("_", "-"): case for name, case in dict(globals()).items() if name.startswith("c_")}
 
 

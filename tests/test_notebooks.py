@@ -34,4 +34,7 @@ def test_notebook_runs(path, monkeypatch):
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
     assert not [o for o in outputs if o.get("output_type") == "error"]
     assert any("image/png" in o.get("data", {}) for o in outputs), "every notebook shows at least one picture"
+    if path.name == "01_quickstart.ipynb":  # the viewer page, inline: its whole HTML in an iframe
+        pages = [o["data"]["text/html"] for o in outputs if "jaxmoc-data" in o.get("data", {}).get("text/html", "")]
+        assert len(pages) == 1 and pages[0].startswith("<iframe srcdoc=")
     print(f"{path.name}: {TIMES[path.name]:.1f} s")
