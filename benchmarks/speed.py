@@ -64,8 +64,11 @@ def startup(work: Path) -> dict:
     return rows
 
 
-def rate(clips: list[dict]) -> list[dict]:
-    """PGA/IK rate control to d <= 5.1 on the Table-1 clips, after compile, against table1.json."""
+def rate(clips: list[dict], previous: list[dict]) -> list[dict]:
+    """PGA/IK rate control to d <= 5.1 on the Table-1 clips, after compile, against table1.json
+    and against the previous run of this benchmark (``previous``: its rows, the trials and bytes
+    of the search before the current one)."""
+    before_rows = {r["clip"]: r for r in previous}
     import jaxmoc
     from jaxmoc.rate import choose_settings
 
@@ -83,8 +86,11 @@ def rate(clips: list[dict]) -> list[dict]:
         chosen = choose_settings(motion, 5.1, None)
         after = time.perf_counter() - t0
         before = entry["d5.1"]["compressed_bytes"]
+        last = before_rows.get(entry["name"], {})
         rows.append({"clip": entry["name"], "frames": motion.num_frames, "first_s": first, "after_compile_s": after,
                      "s_per_1000_frames": 1000 * after / motion.num_frames, "trials": len(chosen.trials),
+                     "decodes": sum(bool(t.get("decoded", True)) for t in chosen.trials),
+                     "previous": {k: last[k] for k in ("trials", "decodes", "bytes", "after_compile_s") if k in last},
                      "bytes": len(chosen.encoded.data), "table1_bytes": before,
                      "size_change": len(chosen.encoded.data) / before - 1, "distortion": chosen.distortion,
                      "was_s": entry["d5.1"].get("rate_control_s")})
@@ -203,13 +209,17 @@ def write_markdown(results: dict) -> None:
                   f"{s['stored_program_bytes'] / 1e3:.0f} KB.", ""]
     if "rate" in results:
         lines += ["## PGA/IK rate control to d ≤ 5.1, after compile, against `table1.json`", "",
-                  "| clip | frames | trials | s | s / 1000 frames | bytes | table1 bytes | change | d | table1 s |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
+                  "`previous`: the run of this benchmark before this one (trials = decodes there).", "",
+                  "| clip | frames | trials | decodes | s | s / 1000 frames | bytes | change vs table1 | d | "
+                  "previous: decodes, s, bytes | table1 s |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in results["rate"]:
             was = f"{r['was_s']:.1f}" if r.get("was_s") else "—"
-            lines.append(f"| {r['clip']} | {r['frames']} | {r['trials']} | {r['after_compile_s']:.1f} | "
-                         f"{r['s_per_1000_frames']:.1f} | {r['bytes']} | {r['table1_bytes']} | "
-                         f"{100 * r['size_change']:+.1f} % | {r['distortion']:.2f} | {was} |")
+            p = r.get("previous", {})
+            before = (f"{p.get('decodes', p.get('trials'))}, {p['after_compile_s']:.1f}, {p['bytes']}" if p else "—")
+            lines.append(f"| {r['clip']} | {r['frames']} | {r['trials']} | {r['decodes']} | {r['after_compile_s']:.1f} | "
+                         f"{r['s_per_1000_frames']:.1f} | {r['bytes']} | "
+                         f"{100 * r['size_change']:+.1f} % | {r['distortion']:.2f} | {before} | {was} |")
         lines.append("")
     if "ik" in results:
         lines += ["## IK decode at k = 12, whole clip, after compile (best of 5)", "",
@@ -245,7 +255,7 @@ def main() -> None:
         if "startup" in args.part:
             results["startup"] = startup(work)
         if "rate" in args.part:
-            results["rate"] = rate(TABLE1)
+            results["rate"] = rate(TABLE1, results.get("rate", []))
         if "ik" in args.part:
             results["ik"] = ik()
         if "files" in args.part:

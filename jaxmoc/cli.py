@@ -113,7 +113,8 @@ def _progress_bar(args, label: str, total=None):
 def _trial_note(progress, prefix: str = ""):
     """An ``on_trial`` callback for rate control that shows each trial on the progress line."""
     def on_trial(trial: dict, planned: int) -> None:
-        text = f"{prefix}trial {trial['index']}/~{planned} ({trial['representation']}, {trial['bytes']} B, d {trial['distortion']:.2f})"
+        measured = f"d {trial['distortion']:.2f}" if trial.get("distortion") is not None else "not smaller: not decoded"
+        text = f"{prefix}trial {trial['index']}/~{planned} ({trial['representation']}, {trial['bytes']} B, {measured})"
         if prefix:  # a multi-file bar counts files; the trials go in its note
             progress.update(progress.done, note=text)
         else:
@@ -360,7 +361,7 @@ def _demo(args) -> int:
     print(f"  chose k = {chosen.encoded.settings.geodesics}, {chosen.encoded.settings.end_joints} end joints, "
           f"{chosen.encoded.settings.drop_levels} dropped levels, steps {chosen.encoded.settings.position_step_cm:.2f} cm / "
           f"{chosen.encoded.settings.rotation_step_deg:.2f} deg "
-          f"({len(chosen.trials)} trial decodes, {time.perf_counter() - start:.1f} s)")
+          f"({len(chosen.trials)} trials, {sum(t['decoded'] for t in chosen.trials)} decoded, {time.perf_counter() - start:.1f} s)")
     decoded = decode(chosen.encoded.data, jmoc)
     save(decoded.motion, bvh, force=args.force, inputs=(source,))
     print(f"wrote {jmoc} ({len(chosen.encoded.data)} bytes) and {bvh}")

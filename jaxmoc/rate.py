@@ -12,12 +12,15 @@ Search, measured on real decodes (DESIGN.md §4 distortion, end-joint max error 
    reach 1.3 times the distortion target (IK from stored end joints does better than projection);
    then, for each end-joint preset (``"merged"``; ``"leaves"`` too where hands carry fingers), the
    smallest of those ``k`` whose decode with fine trajectory steps meets 85 % of the target;
-2. for that ``k`` and the next one, and a few dropped-level counts, a bisection on one scale of all
-   trajectory steps (centimetres and degrees together) for the coarsest that still meets the target;
-3. the smallest encoding found wins.
+2. for that ``k`` and the next one, and a few dropped-level counts, a search on one scale of all
+   trajectory steps (centimetres and degrees together) for the coarsest that still meets the
+   target (:class:`ScaleSearch`: a model of the error against the steps, fitted to the trials,
+   picks each next scale; a bisection where it cannot). A trial whose file is no smaller than
+   the best so far is not decoded: it cannot win, and the search moves to coarser steps;
+3. the smallest encoding found wins; it is always one whose real decode met the targets.
 
-Fields named in ``fixed`` keep the base settings' values. Each trial is one encode and one decode
-(about 0.25 s for a thousand frames after compile; ``k`` is padded to buckets of 4, so the solve
+Fields named in ``fixed`` keep the base settings' values. Each trial is one encode and, mostly,
+one decode (together about 0.2 s for a thousand frames after compile; ``k`` is padded to buckets of 4, so the solve
 compiles once per bucket, and every step budget shares that executable).
 """
 
@@ -39,12 +42,13 @@ from .skeleton import Motion
 __all__ = ["RateResult", "choose_settings", "BoundedResult", "choose_bound", "OnTrial", "PLANNED_TRIALS"]
 
 #: ``on_trial(trial, planned)``: after each trial of a search, the trial's record (``index`` from
-#: 1, ``representation``, ``bytes``, ``distortion``, ``ok``, ...) and the number of trials the
-#: search now expects in all (an estimate that the search revises; for progress bars).
+#: 1, ``representation``, ``bytes``, ``decoded``, ``distortion``, ``ok``, ...; a PGA/IK trial
+#: whose file could not win is not decoded, and its measures are None) and the number of trials
+#: the search now expects in all (an estimate that the search revises; for progress bars).
 OnTrial = Callable[[dict, int], None]
 #: Trials a search is expected to take before it has started (PGA/IK: k probes and bisections;
 #: error-bounded: the distortion search's encodes).
-PLANNED_TRIALS = {"pga": 17, "bounded": 5}
+PLANNED_TRIALS = {"pga": 10, "bounded": 5}
 
 K_CANDIDATES = (4, 6, 8, 10, 12, 14, 16, 20, 24, 28, 32, 40, 48)
 DROP_CANDIDATES = (1, 3)
@@ -75,40 +79,42 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
     fits: dict = {}
     cm = motion.skeleton.cm_per_unit
 
-    def trial(settings: CodecSettings):
+    def trial(settings: CodecSettings, skip_if_not_smaller: bool = False) -> dict:
+        """Encode, and decode unless ``skip_if_not_smaller`` and the file is no smaller than the
+        best so far (it cannot win, whatever its decode). The record's ``margin`` is the largest
+        of measured / target over the targets (<= 1 meets them), None when not decoded."""
         enc = encode(motion, settings, positions=positions, full_model=fits.get(("model", settings.form)))
         if ("model", settings.form) not in fits:
             split_joints = enc.model.joints
             fits[("model", settings.form)] = PoseModel.fit(motion, k=None, form=settings.form, joints=split_joints)
-        dec = decode(enc.data)
-        b = np.asarray(motion_global_positions(dec.motion))
-        d = metrics.distortion(positions, b)
-        end_max = metrics.position_errors(positions, b, cm, list(dec.end_points))["max_cm"]
-        all_max = metrics.position_errors(positions, b, cm)["max_cm"]
-        ok = meets(d, end_max, all_max)
-        trials.append({"index": len(trials) + 1, "representation": "pga", "settings": settings, "bytes": len(enc.data),
-                       "distortion": d, "end_max_cm": end_max, "max_cm": all_max, "ok": ok})
-        if on_trial is not None:
-            on_trial(trials[-1], len(trials) + planned_after())
+        record = {"index": len(trials) + 1, "representation": "pga", "settings": settings, "bytes": len(enc.data),
+                  "decoded": False, "distortion": None, "end_max_cm": None, "max_cm": None, "margin": None, "ok": None}
         nonlocal best
-        if ok and (best is None or len(enc.data) < best[0]):
-            best = (len(enc.data), enc, d, end_max)
-        return enc, d, (end_max, all_max), ok
+        if not (skip_if_not_smaller and best is not None and len(enc.data) >= best[0]):
+            dec = decode(enc.data)
+            b = np.asarray(motion_global_positions(dec.motion))
+            d = metrics.distortion(positions, b)
+            end_max = metrics.position_errors(positions, b, cm, list(dec.end_points))["max_cm"]
+            all_max = metrics.position_errors(positions, b, cm)["max_cm"]
+            m = margin(d, end_max, all_max)
+            record.update(decoded=True, distortion=d, end_max_cm=end_max, max_cm=all_max, margin=m, ok=m <= 1)
+            if record["ok"] and (best is None or len(enc.data) < best[0]):
+                best = (len(enc.data), enc, d, end_max)
+        trials.append(record)
+        return record
+
+    def report(record: dict, still_planned: int) -> None:
+        if on_trial is not None:
+            on_trial(record, len(trials) + still_planned)
 
     best: tuple | None = None  # (bytes, encoded, distortion, end max cm) of the smallest file that met the targets
 
-    def meets(d, end_max, all_max, slack=1.0):
-        return ((target_distortion is None or d <= slack * target_distortion)
-                and (max_end_joint_error_cm is None or end_max <= slack * max_end_joint_error_cm)
-                and (max_error_cm is None or all_max <= slack * max_error_cm))
+    def margin(d, end_max, all_max) -> float:
+        """The largest of measured / target over the targets given: the targets are met at <= 1."""
+        return max(value / target for value, target in ((d, target_distortion), (end_max, max_end_joint_error_cm),
+                                                         (all_max, max_error_cm)) if target is not None)
 
-    remaining_bisections = None  # trials still planned, once the k probes are done
-
-    def planned_after() -> int:
-        if remaining_bisections is None:
-            return max(PLANNED_TRIALS["pga"] - len(trials), 0)
-        return remaining_bisections
-
+    slope = None  # the last search's fitted growth of margin^2 with scale^2 (a first guess for the next)
     skel = motion.skeleton
     n_leaves = len(skel.leaves())
     presets = [base.end_joints] if "end_joints" in fixed else (
@@ -122,11 +128,14 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
         constraints = 3 * len(skel.end_points(preset)) + 3
         preset_ks = [k for k in k_list if k <= constraints] or k_list[:1]
         feasible_k = []
+        fine_margin = {}  # k -> the target margin of its decode at the fine steps
         for k in preset_ks:
             settings = dataclasses.replace(base, geodesics=k, end_joints=preset,
                                            **{f: v for f, v in FINE.items() if f not in fixed})
-            enc, d, (end_max, all_max), ok = trial(settings)
-            if meets(d, end_max, all_max, 0.85) or (k == preset_ks[-1] and ok):
+            record = trial(settings)
+            report(record, max(PLANNED_TRIALS["pga"] - len(trials), 0))
+            fine_margin[k] = record["margin"]
+            if fine_margin[k] <= 0.85 or (k == preset_ks[-1] and fine_margin[k] <= 1):
                 feasible_k.append(k)
                 nxt = preset_ks.index(k) + 1
                 if nxt < len(preset_ks):
@@ -135,24 +144,104 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
         if not feasible_k and fallback:
             presets.append(fallback.pop(0))  # too few end joints for this target: add more
         drops = [base.drop_levels] if "drop_levels" in fixed else DROP_CANDIDATES
-        remaining_bisections = len(feasible_k) * len(drops) * bisection_steps
-        for k in feasible_k:
-            for drop in drops:
-                low, high = 0.0, math.log(40.0)  # log of the step scale: 1x to 40x the base steps
-                for _ in range(bisection_steps):
-                    mid = 0.5 * (low + high)
-                    scale = math.exp(mid)
-                    steps = {f: getattr(CodecSettings(), f) * scale for f in FINE if f not in fixed}
-                    settings = dataclasses.replace(base, geodesics=k, end_joints=preset, drop_levels=drop, **steps)
-                    remaining_bisections -= 1
-                    ok = trial(settings)[3]
-                    low, high = (mid, high) if ok else (low, mid)
+        combos = [(k, drop) for k in feasible_k for drop in drops]
+        fine_scale = FINE["position_step_cm"] / CodecSettings().position_step_cm
+        for n, (k, drop) in enumerate(combos):
+            # the next k, not probed, is at least as good at fine steps as the one below it
+            search = ScaleSearch(fine_scale, fine_margin.get(k, fine_margin[feasible_k[0]]), slope)
+            while search.tried < bisection_steps and (scale := search.next()) is not None:
+                steps = {f: getattr(CodecSettings(), f) * scale for f in FINE if f not in fixed}
+                record = trial(dataclasses.replace(base, geodesics=k, end_joints=preset, drop_levels=drop, **steps),
+                               skip_if_not_smaller=True)
+                search.record(scale, record["margin"])
+                more = 0 if search.tried >= bisection_steps or search.next() is None else bisection_steps - search.tried
+                report(record, more + (len(combos) - n - 1) * bisection_steps)
+            slope = search.slope or slope
     if best is None:
         raise JaxmocError(
             f"no PGA/IK settings tried reach distortion {target_distortion} / end-joint error {max_end_joint_error_cm} cm"
             f" / error {max_error_cm} cm on this clip "
-            f"(best distortion seen {min(t['distortion'] for t in trials):.2f}); loosen the target or raise --geodesics")
+            f"(best distortion seen {min(t['distortion'] for t in trials if t['decoded']):.2f}); "
+            "loosen the target or raise --geodesics")
     return RateResult(best[1], best[2], best[3], trials)
+
+
+class ScaleSearch:
+    """The coarsest step scale that still meets the targets, in few trials.
+
+    Steps are ``scale`` times the default steps, ``1 <= scale <= 40``. The search keeps a bracket:
+    the coarsest scale known to pass (at first the fine steps, which did) and the finest known to
+    fail (at first 40, assumed). Errors of quantization add to the pose model's roughly in
+    quadrature, so it models the target margin (measured / target) as ``m^2 = a + c s^2``, fitted
+    by least squares to its decodes (the fine one included; or through one with the previous
+    search's ``c``), and tries the scale where the model reaches 0.98, kept inside the bracket; with no model
+    (or a model that does not rise) it halves the bracket in log scale, as a bisection would. A
+    trial that was not decoded (its file could not beat the best one) counts as passing, since
+    only coarser steps could win, unless the model puts the target below its scale: then no
+    coarser file would pass either, and the search ends (on a borrowed slope, after one
+    bisection step coarser). See :meth:`next` for when it stops.
+    """
+
+    LOW, HIGH, AIM, TIGHT = 1.0, 40.0, 0.98, 1.03
+
+    def __init__(self, fine_scale: float, fine_margin: float, slope: float | None = None):
+        self.passing = fine_scale  # the coarsest scale known, or assumed, to pass
+        self.failing = self.HIGH  # the finest scale known, or assumed, to fail
+        self.passed = [(fine_scale, fine_margin)]  # decoded passing trials (scale, margin), finest first
+        self.failed: tuple[float, float] | None = None  # the finest decoded failing trial
+        self.slope = slope
+        self.tried = 0
+        self.undecoded = 0  # trials whose files could not win, not decoded
+
+    def _model(self) -> tuple[tuple[float, float], bool] | None:
+        """``((a, c), own)`` of ``margin^2 = a + c scale^2``: a least-squares fit to this search's
+        decodes (``own``), or through its coarsest passing decode with the previous search's
+        ``c``; None when there is no rising model."""
+        points = self.passed + ([self.failed] if self.failed is not None else [])
+        if len(points) > 1:
+            x = np.array([s * s for s, _ in points])
+            y = np.array([m * m for _, m in points])
+            c = float(np.polyfit(x, y, 1)[0]) if np.ptp(x) > 0 else 0.0
+            if c > 0:
+                return (float(np.mean(y) - c * np.mean(x)), c), True
+        if self.slope is not None:
+            s1, m1 = self.passed[-1]
+            return (m1 * m1 - self.slope * s1 * s1, self.slope), False
+        return None
+
+    def next(self) -> float | None:
+        """The scale to try next, or None when the search is done: the bracket is within 3 %; the
+        coarsest passing decode is within 2.5 % of the target, or this search's model puts the
+        target at it; or a file not decoded was already where that model puts the target
+        (coarser ones would fail)."""
+        low, high = max(self.passing, self.LOW), self.failing
+        fit = self._model()
+        assumed = self.passing > self.passed[-1][0]
+        if high / low <= self.TIGHT or (not assumed and self.passed[-1][1] >= self.AIM - 0.005):
+            return None
+        middle = math.sqrt(low * high)  # a bisection step, in log scale
+        if fit is None or fit[0][0] >= self.AIM**2:
+            return middle
+        (a, c), own = fit
+        guess = math.sqrt((self.AIM**2 - a) / c)
+        if guess <= low * self.TIGHT**0.5:  # the model puts the target where the search is
+            # a borrowed slope is not enough to stop on at once: one bisection step coarser first
+            return None if own or self.undecoded >= 2 else middle
+        return guess if guess <= high / self.TIGHT**0.5 else middle
+
+    def record(self, scale: float, margin: float | None) -> None:
+        """The outcome of a trial at ``scale``: its margin, or None if it was not decoded."""
+        self.tried += 1
+        self.undecoded += margin is None
+        if margin is None or margin <= 1:
+            self.passing = scale
+            if margin is not None:
+                self.passed.append((scale, margin))
+        else:
+            self.failing, self.failed = scale, (scale, margin)
+        fit = self._model()
+        if margin is not None and fit is not None and fit[1]:
+            self.slope = fit[0][1]
 
 
 def _k_candidates(motion: Motion, positions: np.ndarray, n_dof: int, target: float | None) -> list[int]:

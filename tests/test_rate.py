@@ -48,7 +48,7 @@ def test_the_choice_is_the_smallest_passing_trial_and_keeps_fixed_fields(chosen)
     passing = [t["bytes"] for t in chosen.trials if t["ok"]]
     assert len(chosen.encoded.data) == min(passing)
     assert all(t["settings"].geodesics == 12 and t["settings"].end_joints == "merged" for t in chosen.trials)
-    assert any(not t["ok"] for t in chosen.trials)  # the bisection went past the target at least once
+    assert any(t["ok"] is False for t in chosen.trials)  # the search went past the target at least once
 
 
 def test_an_end_joint_error_target_is_met(walk):
@@ -69,3 +69,71 @@ def test_an_unreachable_target_is_refused_with_the_best_seen(walk):
 def test_no_target_is_a_usage_error(walk):
     with pytest.raises(ValueError, match="target"):
         choose_settings(walk, None, None)
+
+
+def test_trials_left_undecoded_could_not_have_won(chosen):
+    best = None
+    for t in chosen.trials:
+        if not t["decoded"]:
+            assert best is not None and t["bytes"] >= best and t["distortion"] is None and t["ok"] is None
+        elif t["ok"]:
+            best = t["bytes"] if best is None else min(best, t["bytes"])
+
+
+# -- the step-scale search, on margins with a known answer ------------------------------------------
+
+
+def run_search(margin_of, fine=(0.4, None), slope=None, steps=8):
+    """Drive a ScaleSearch as rate control does; returns the scales tried."""
+    from jaxmoc.rate import ScaleSearch
+
+    search = ScaleSearch(fine[0], margin_of(fine[0]) if fine[1] is None else fine[1], slope)
+    tried = []
+    for _ in range(steps):
+        scale = search.next()
+        if scale is None:
+            break
+        tried.append(scale)
+        search.record(scale, margin_of(scale))
+    return search, tried
+
+
+def test_the_scale_search_lands_on_a_quadrature_model_in_two_trials():
+    a, c = 0.5, 0.01  # margin^2 = a + c s^2: the target (margin 1) at s = sqrt(50) = 7.07
+    search, tried = run_search(lambda s: (a + c * s * s) ** 0.5)
+    assert len(tried) == 2 and tried[0] == pytest.approx(40**0.5)  # the bracket's middle, then the model's aim
+    assert search.passing == pytest.approx(((0.98**2 - a) / c) ** 0.5)  # margin 0.98: within 2 % of the target
+    # the slope carried from an earlier search puts the first trial on the aim at once
+    again, tried = run_search(lambda s: (a + c * s * s) ** 0.5, slope=search.slope)
+    assert len(tried) == 1 and again.passing == pytest.approx(search.passing)
+
+
+def test_the_scale_search_bisects_where_the_margin_does_not_rise():
+    search, tried = run_search(lambda s: 1.2 if s > 5 else 0.5, steps=20)  # a step: no quadrature to fit
+    assert 5 / 1.03 <= search.passing <= 5 < search.failing <= 5 * 1.03  # bracketed to 3 %
+    assert all(abs(t - 5) > 1e-9 for t in tried)
+
+
+def test_an_undecoded_trial_moves_the_search_coarser_unless_the_model_says_it_fails():
+    from jaxmoc.rate import ScaleSearch
+
+    coarser = ScaleSearch(0.4, 0.5)
+    first = coarser.next()
+    coarser.record(first, None)  # not decoded: its file could not win
+    assert coarser.passing == first and coarser.next() > first
+    # its own model (two decodes on margin^2 = 0.5 + 0.01 s^2): an undecoded trial at the aim ends it
+    own = ScaleSearch(0.4, (0.5 + 0.01 * 0.16) ** 0.5)
+    own.record(3.0, (0.5 + 0.01 * 9) ** 0.5)
+    aim = own.next()
+    assert aim == pytest.approx(((0.98**2 - 0.5) / 0.01) ** 0.5)
+    own.record(aim, None)
+    assert own.next() is None
+    # a slope borrowed from another search: one bisection step coarser before it gives up
+    borrowed = ScaleSearch(0.4, 0.5, slope=0.01)
+    aim = borrowed.next()
+    assert aim == pytest.approx(((0.98**2 - (0.25 - 0.01 * 0.16)) / 0.01) ** 0.5)
+    borrowed.record(aim, None)
+    step = borrowed.next()
+    assert step == pytest.approx((aim * 40) ** 0.5)
+    borrowed.record(step, None)
+    assert borrowed.next() is None
