@@ -183,6 +183,7 @@ class ScaleSearch:
     """
 
     LOW, HIGH, AIM, TIGHT = 1.0, 40.0, 0.98, 1.03
+    AGREE = 0.9  # a passing decode's margin at least this, for the model to stop on it
 
     def __init__(self, fine_scale: float, fine_margin: float, slope: float | None = None):
         self.passing = fine_scale  # the coarsest scale known, or assumed, to pass
@@ -212,8 +213,8 @@ class ScaleSearch:
     def next(self) -> float | None:
         """The scale to try next, or None when the search is done: the bracket is within 3 %; the
         coarsest passing decode is within 2.5 % of the target, or this search's model puts the
-        target at it; or a file not decoded was already where that model puts the target
-        (coarser ones would fail)."""
+        target at it and the decode agrees (its margin at least :attr:`AGREE`); or a file not
+        decoded was already where that model puts the target (coarser ones would fail)."""
         low, high = max(self.passing, self.LOW), self.failing
         fit = self._model()
         assumed = self.passing > self.passed[-1][0]
@@ -225,6 +226,8 @@ class ScaleSearch:
         (a, c), own = fit
         guess = math.sqrt((self.AIM**2 - a) / c)
         if guess <= low * self.TIGHT**0.5:  # the model puts the target where the search is
+            if not assumed and self.passed[-1][1] < self.AGREE:
+                return middle  # the decode there passed with room: the model is wrong here, bisect
             # a borrowed slope is not enough to stop on at once: one bisection step coarser first
             return None if own or self.undecoded >= 2 else middle
         return guess if guess <= high / self.TIGHT**0.5 else middle

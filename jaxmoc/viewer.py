@@ -14,7 +14,8 @@ gzip-compressed (``mtime`` 0, so a page is a function of its input) and base64-e
   little-endian. ``step_cm`` is 0.1 cm unless the clip spans more than 16 m from its centre.
 * ``errors`` (with an original only): the largest error, where it is, and the colour scale. The
   page colours each point by its distance to the original's computed from the embedded positions
-  (within 0.2 mm of the float64 figure); the figures shown are jaxmoc's own, in float64.
+  (each coordinate within half a step, so the distance within ``sqrt(3) * step_cm`` of the float64
+  figure: 1.7 mm at the usual step); the figures shown are jaxmoc's own, in float64.
 * ``contacts``: the original's foot contacts (low and slow, :func:`jaxmoc.metrics.contact_frames`)
   as runs ``[foot, start, stop, x, z]``.
 
@@ -118,17 +119,18 @@ def _track(label: str, positions_cm: np.ndarray, origin: np.ndarray, step: float
     return {"label": label, "order": order, "positions": _packed(deltas)}
 
 
+def _check_length(frames: int, points: int, label: str) -> None:
+    if frames * points > MAX_POINT_FRAMES:
+        text = (f"{label}: {frames} frames of {points} points is too long for one page "
+                f"(at most {MAX_POINT_FRAMES} point-frames a motion); view a window of it with ")
+        raise InvalidMotionError(text + "frames=(start, stop)", cli=text + "--frames START STOP")
+
+
 def _checked_positions(motion: Motion, label: str, up_axis: int) -> np.ndarray:
     """Float64 global positions in cm, Y up, refused if not finite or too many for a page."""
     from .kinematics import reference_positions
 
-    points = motion.num_frames * motion.skeleton.num_points
-    if points > MAX_POINT_FRAMES:
-        raise InvalidMotionError(
-            f"{label}: {motion.num_frames} frames of {motion.skeleton.num_points} points is too long for one page "
-            f"(at most {MAX_POINT_FRAMES} point-frames); view a window of it with frames=(start, stop)",
-            cli=f"{label}: {motion.num_frames} frames of {motion.skeleton.num_points} points is too long for one page "
-                f"(at most {MAX_POINT_FRAMES} point-frames); view a window of it with --frames START STOP")
+    _check_length(motion.num_frames, motion.skeleton.num_points, label)
     p = reference_positions(motion) * motion.skeleton.cm_per_unit
     if not np.all(np.isfinite(p)):
         frame = int(np.flatnonzero(~np.isfinite(p).all(axis=(1, 2)))[0])
@@ -205,6 +207,8 @@ def page(motion: Motion, original: Motion | None = None, *, figures=None, title:
             rounded up to 1, 2, 2.5 or 5 times a power of ten); larger errors take its colour.
     """
     _check_scale(error_scale_cm)
+    if int(first_frame) != first_frame or first_frame < 0:
+        raise InvalidMotionError(f"first_frame must be a frame number (0 or more), got {first_frame!r}")
     label, original_label = labels
     a = _checked_positions(motion, label, up_axis)
     tracks = [(label, a)]
@@ -291,6 +295,9 @@ def _read(source, skeleton, role: str = "motion") -> _Source:
     if isinstance(source, Motion):
         return _Source(role, role, source.skeleton, source.num_frames, motion=source)
     if isinstance(source, (bytes, bytearray)):
+        if role == "original":
+            raise InvalidMotionError("the original to compare with is a motion (a Motion, or a .bvh or .amc file), "
+                                     "not .jmoc bytes")
         data, label = bytes(source), "<.jmoc bytes>"
     else:
         path = check_input(source)
@@ -345,6 +352,7 @@ def view(source, compare=None, *, skeleton=None, frames: tuple[int, int] | None 
     _check_scale(error_scale_cm)
     shown = _read(source, skeleton)
     window = check_frames(frames, shown.frames) if frames is not None else None
+    _check_length(window[1] - window[0] if window else shown.frames, shown.skeleton.num_points, shown.label)
     original = None
     if compare is not None:
         reference = _read(compare, skeleton, "original")
@@ -358,5 +366,6 @@ def view(source, compare=None, *, skeleton=None, frames: tuple[int, int] | None 
     result = page(motion, original, figures=_figures(motion, original, shown, window), title=title or shown.name,
                   labels=labels, first_frame=window[0] if window else 0, error_scale_cm=error_scale_cm)
     if path is not None:
-        result.save(path, force)
+        given = [p for p in (source, compare, skeleton) if isinstance(p, (str, Path))]
+        result.save(path, force, inputs=given)  # never over one of its inputs, even with force
     return result

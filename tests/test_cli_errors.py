@@ -18,6 +18,7 @@ import pytest
 
 import jaxmoc
 import jaxmoc.cli
+import jaxmoc.viewer
 from jaxmoc.codec import CodecSettings, encode
 
 from helpers import ROOT, line_is, with_line
@@ -516,6 +517,12 @@ def c_view_jmoc_as_original(tmp, data, mp):
 
 def c_view_frames_outside(tmp, data, mp):
     return ["view", _jmoc(tmp, data), "--frames", "1200", "1300"], "--frames 1200 1300: not inside the clip's 0..1247"
+
+
+def c_view_too_long_for_a_page(tmp, data, mp):
+    mp.setattr(jaxmoc.viewer, "MAX_POINT_FRAMES", 1000)  # refused from the header, before the decode
+    jmoc = _jmoc(tmp, data)
+    return ["view", jmoc], (f"{jmoc}: 1247 frames of 38 points is too long", "--frames START STOP")
 
 
 def c_view_error_scale_negative(tmp, data, mp):

@@ -72,6 +72,7 @@ def test_no_target_is_a_usage_error(walk):
 
 
 def test_trials_left_undecoded_could_not_have_won(chosen):
+    assert any(not t["decoded"] for t in chosen.trials)  # this search leaves one (measured: trial 4 of 6)
     best = None
     for t in chosen.trials:
         if not t["decoded"]:
@@ -108,8 +109,8 @@ def test_the_scale_search_lands_on_a_quadrature_model_in_two_trials():
     assert len(tried) == 1 and again.passing == pytest.approx(search.passing)
 
 
-def test_the_scale_search_bisects_where_the_margin_does_not_rise():
-    search, tried = run_search(lambda s: 1.2 if s > 5 else 0.5, steps=20)  # a step: no quadrature to fit
+def test_the_scale_search_brackets_a_cliff_no_quadrature_describes():
+    search, tried = run_search(lambda s: 1.2 if s > 5 else 0.5, steps=20)  # flat, then a jump past the target
     assert 5 / 1.03 <= search.passing <= 5 < search.failing <= 5 * 1.03  # bracketed to 3 %
     assert all(abs(t - 5) > 1e-9 for t in tried)
 
@@ -137,3 +138,12 @@ def test_an_undecoded_trial_moves_the_search_coarser_unless_the_model_says_it_fa
     assert step == pytest.approx((aim * 40) ** 0.5)
     borrowed.record(step, None)
     assert borrowed.next() is None
+
+
+def test_the_search_does_not_stop_where_its_model_disagrees_with_a_decode():
+    from jaxmoc.rate import ScaleSearch
+
+    search = ScaleSearch(0.4, 0.5)
+    search.record(6.3, 0.6)  # passes with room
+    search.record(15.9, 5.0)  # far past the target: the fitted model puts the target below 6.3
+    assert search.next() == pytest.approx((6.3 * 15.9) ** 0.5)  # a bisection step, not a stop

@@ -142,6 +142,8 @@ def test_bad_inputs_are_refused_before_any_page(walk_jmoc, walk, tmp_path, monke
         viewer.view(run, walk.slice(0, run.num_frames))
     with pytest.raises(InvalidMotionError, match="is a motion file"):
         viewer.view(walk_jmoc, walk_jmoc)
+    with pytest.raises(InvalidMotionError, match="not .jmoc bytes"):
+        viewer.view(walk_jmoc, walk_jmoc.read_bytes())
     with pytest.raises(InvalidMotionError, match="not inside the clip"):
         viewer.view(walk_jmoc, WALK, frames=(1000, 1300))
     corrupt = tmp_path / "corrupt.jmoc"
@@ -244,7 +246,11 @@ def test_the_scrubber_keys_and_play_move_the_frame(chromium, pages):
     played = frame()
     assert played >= 24 and time.perf_counter() - start < 10
     tab.select_option("#speed", "2")
-    assert tab.evaluate("window.jaxmocViewer.frame") == played
+    assert tab.evaluate("window.jaxmocViewer.speed") == 2 and tab.evaluate("window.jaxmocViewer.frame") == played
+    tab.keyboard.press("]")
+    assert tab.evaluate("window.jaxmocViewer.speed") == 4
+    tab.keyboard.press("Control+f")  # the browser's find, not the viewer's follow
+    assert tab.is_checked("#follow")
     assert page.problems() == []
 
 

@@ -67,9 +67,10 @@
 
   // -- camera -----------------------------------------------------------------------------------
   const [low, high] = data.bounds_cm;
+  const size = Math.max(data.height_cm, 50); // cm: what the camera frames (a tiny or flat skeleton as a small person)
   const cam = {
     yaw: 0.7, pitch: 0.28, fov: 0.8,
-    dist: 2.9 * Math.max(data.height_cm, 50),
+    dist: 2.9 * size,
     target: [(low[0] + high[0]) / 2, data.floor_cm + 0.5 * data.height_cm, (low[2] + high[2]) / 2],
     pan: [0, 0, 0],
   };
@@ -307,8 +308,14 @@
   $("overlay").addEventListener("change", (e) => setOverlay(e.target.checked));
   $("follow").addEventListener("change", (e) => { state.follow = e.target.checked; cam.pan = [0, 0, 0]; state.dirty = true; });
 
+  // A clicked control gives the focus back, so that space and the arrows stay the viewer's.
+  for (const control of document.querySelectorAll("#controls button, #controls input[type=checkbox]")) {
+    control.addEventListener("click", () => control.blur());
+  }
+
   window.addEventListener("keydown", (e) => {
-    if (e.target instanceof HTMLSelectElement) return;
+    // the browser's own shortcuts (find, history, open) pass; a list keeps its keys
+    if (e.ctrlKey || e.metaKey || e.altKey || e.target instanceof HTMLSelectElement) return;
     const big = e.shiftKey ? 10 : 1;
     const keys = {
       " ": () => setPlaying(!state.playing),
@@ -347,10 +354,11 @@
     state.dirty = true;
   });
   canvas.addEventListener("pointerup", () => { drag = null; });
+  canvas.addEventListener("pointercancel", () => { drag = null; });
   canvas.addEventListener("contextmenu", (e) => e.preventDefault());
   canvas.addEventListener("wheel", (e) => {
     e.preventDefault();
-    cam.dist = Math.min(50 * data.height_cm, Math.max(0.3 * data.height_cm, cam.dist * Math.exp(e.deltaY * 0.001)));
+    cam.dist = Math.min(50 * size, Math.max(0.3 * size, cam.dist * Math.exp(e.deltaY * 0.001)));
     state.dirty = true;
   }, { passive: false });
   window.addEventListener("resize", () => { state.dirty = true; });
@@ -425,6 +433,7 @@
     get frame() { return state.frame; },
     get playing() { return state.playing; },
     get overlay() { return state.overlay; },
+    get speed() { return state.speed; },
     frames: data.frames,
     comparing,
     setFrame: (f) => { setPlaying(false); setFrame(f); draw(); },
