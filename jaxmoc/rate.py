@@ -11,7 +11,8 @@ Search, measured on real decodes (DESIGN.md §4 distortion, end-joint max error 
 1. candidate ``k`` from the PGA projection alone (no IK): the smallest ``k`` whose projected poses
    reach 1.3 times the distortion target (IK from stored end joints does better than projection);
    then, for each end-joint preset (``"merged"``; ``"leaves"`` too where hands carry fingers), the
-   smallest of those ``k`` whose decode with fine trajectory steps meets 85 % of the target;
+   smallest of those ``k`` whose decode with fine trajectory steps meets 85 % of the target (a
+   preset whose misses do not shrink with ``k`` gives way to a larger end-joint set at once);
 2. for that ``k`` and the next one, and a few dropped-level counts, a search on one scale of all
    trajectory steps (centimetres and degrees together) for the coarsest that still meets the
    target (:class:`ScaleSearch`: a model of the error against the steps, fitted to the trials,
@@ -53,6 +54,9 @@ PLANNED_TRIALS = {"pga": 10, "bounded": 5}
 K_CANDIDATES = (4, 6, 8, 10, 12, 14, 16, 20, 24, 28, 32, 40, 48)
 DROP_CANDIDATES = (1, 3)
 FINE = dict(position_step_cm=0.2, root_step_cm=0.2, rotation_step_deg=0.2)
+#: A k probe that still misses the target and is not 2 % better than the k before it ends the
+#: probes of its end-joint set (when a larger set remains to try).
+FLAT = 0.98
 
 
 @dataclasses.dataclass
@@ -134,6 +138,7 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
                                            **{f: v for f, v in FINE.items() if f not in fixed})
             record = trial(settings)
             report(record, max(PLANNED_TRIALS["pga"] - len(trials), 0))
+            previous = fine_margin.get(preset_ks[preset_ks.index(k) - 1]) if k != preset_ks[0] else None
             fine_margin[k] = record["margin"]
             if fine_margin[k] <= 0.85 or (k == preset_ks[-1] and fine_margin[k] <= 1):
                 feasible_k.append(k)
@@ -141,6 +146,8 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
                 if nxt < len(preset_ks):
                     feasible_k.append(preset_ks[nxt])
                 break
+            if fallback and previous is not None and fine_margin[k] > 1 and fine_margin[k] > FLAT * previous:
+                break  # more geodesics did not help: the end joints are what is missing, try more of them
         if not feasible_k and fallback:
             presets.append(fallback.pop(0))  # too few end joints for this target: add more
         drops = [base.drop_levels] if "drop_levels" in fixed else DROP_CANDIDATES
