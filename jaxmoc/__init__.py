@@ -11,6 +11,7 @@ from .codec import CodecSettings
 from .errors import InvalidMotionError, JaxmocError, JmocFormatError, MotionFormatError
 from .io import load, sample_path, save
 from .kinematics import Kinematics, motion_global_positions
+from .library import Library
 from .skeleton import Motion, Skeleton
 
 __version__ = "0.1.0"
@@ -33,6 +34,7 @@ __all__ = [
     "JaxmocError",
     "JmocFormatError",
     "Kinematics",
+    "Library",
     "Motion",
     "MotionFormatError",
     "Skeleton",

@@ -29,6 +29,7 @@ _WRITES = {
     "edit": (".jmoc", ".bvh", ".amc"),
     "eval --plot": (".png", ".svg", ".pdf"),
     "view": (".html", ".htm"),
+    "pack": (".jmlib",),
 }
 
 
@@ -418,6 +419,102 @@ def _view(args) -> int:
     return 0
 
 
+def _motion_files(paths) -> list[Path]:
+    """The motion files among ``paths``: files as given, folders searched (recursively) for
+    ``.bvh`` and ``.amc`` files, in name order."""
+    found = []
+    for given in paths:
+        path = Path(given)
+        if path.is_dir():
+            inside = sorted(p for p in path.rglob("*") if p.is_file() and p.suffix.lower() in (".bvh", ".amc"))
+            if not inside:
+                raise JaxmocError(f"{path}: no .bvh or .amc files in this folder")
+            found += inside
+        else:
+            found.append(_input(path))
+    return found
+
+
+def _pack(args) -> int:
+    from .library import clip_name, write_library
+
+    sources = _motion_files(args.inputs)
+    skeleton = _input(args.skeleton) if args.skeleton else None
+    out = _output(args.output, args.force, (*sources, skeleton), "pack")
+    seen = {}
+    for source in sources:  # names are the files' stems: two alike would collide in the library
+        name = unicodedata.normalize("NFC", clip_name(source)).casefold()
+        if name in seen:
+            raise JaxmocError(f"{source}: its clip name {clip_name(source)!r} is also {seen[name]}'s; "
+                              "give them different names")
+        seen[name] = source
+    progress = _progress_bar(args, "pack", len(sources))
+    clips, raw = [], 0
+    for i, source in enumerate(sources):
+        progress.update(i, note=source.name)
+        motion = _load(source, skeleton)
+        encoded = _compress_motion(motion, args, on_trial=_trial_note(progress, f"{source.name}: "))
+        clips.append((clip_name(source), source.name, encoded.data))
+        raw += motion.num_frames * motion.skeleton.num_channels * 4
+    progress.update(len(sources), note="writing")
+    size = write_library(out, clips, args.force, inputs=(*sources, skeleton))
+    progress.close()
+    single = sum(len(data) for _, _, data in clips)
+    print(f"{out}: {len(clips)} clips, {size} bytes (their single .jmoc files: {single} bytes), "
+          f"ratio {raw / size:.1f}:1")
+    return 0
+
+
+def _ls(args) -> int:
+    from .library import Library
+
+    with Library(_input(args.library)) as lib:
+        rows = []
+        for name in lib.names:
+            c = lib.info(name)
+            rows.append({"name": c.name, "source": c.source, "format": c.format, "representation": c.representation,
+                         "frames": c.frames, "frame_rate": c.frame_rate, "skeleton": c.skeleton, "bytes": c.length})
+    if args.json:
+        for row in rows:
+            print(json.dumps(row))
+        return 0
+    heads = ["name", "frames", "frame_rate", "representation", "skeleton", "bytes", "source"]
+    cells = [[f"{r[h]:.4g}" if h == "frame_rate" else str(r[h]) for h in heads] for r in rows]
+    widths = [max(len(h), *(len(c[i]) for c in cells)) if cells else len(h) for i, h in enumerate(heads)]
+    print("  ".join(h.ljust(w) for h, w in zip(heads, widths)))
+    for c in cells:
+        print("  ".join(x.ljust(w) for x, w in zip(c, widths)))
+    return 0
+
+
+def _unpack(args) -> int:
+    from .io import save
+    from .library import Library
+
+    source = _input(args.library)
+    with Library(source) as lib:
+        names = args.clip or lib.names
+        infos = [lib.info(name) for name in names]  # every name checked before any work
+        if args.frames:
+            from .codec.bounded import check_frames
+
+            for c in infos:
+                check_frames(args.frames, c.frames)
+        folder = Path(args.output_dir)
+        outputs = [folder / (c.name + (".amc" if c.format == "asf" else ".bvh")) for c in infos]
+        _check_folder(folder, outputs, args.force, (source,), "decompress")
+        folder.mkdir(parents=True, exist_ok=True)
+        progress = _progress_bar(args, "unpack", len(infos))
+        for i, (c, out) in enumerate(zip(infos, outputs)):
+            progress.update(i, note=c.name)
+            decoded = lib.decode(c.name, tuple(args.frames) if args.frames else None)
+            written = save(decoded.motion, out, force=args.force, inputs=(source,))
+            progress.print(f"{c.name} -> {', '.join(map(str, written))}: {decoded.motion.num_frames} frames")
+        progress.update(len(infos), note="done")
+        progress.close()
+    return 0
+
+
 def _info_jmoc(path) -> None:
     from .codec import describe_file
 
@@ -512,6 +609,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="overwrite the page")
     p.set_defaults(run=_view)
 
+    p = sub.add_parser("pack", help="compress motion files (or folders of them) into one .jmlib library")
+    p.add_argument("inputs", nargs="+", metavar="DIR|FILE", help="BVH/AMC files, or folders searched for them")
+    p.add_argument("--output", "-o", required=True, metavar="LIB.jmlib", help="the library to write")
+    _add_codec_flags(p)
+    _add_run_flags(p)
+    p.set_defaults(run=_pack)
+
+    p = sub.add_parser("ls", help="list the clips of a .jmlib library")
+    p.add_argument("library", metavar="LIB.jmlib")
+    p.add_argument("--json", action="store_true", help="one JSON object per clip")
+    p.set_defaults(run=_ls)
+
+    p = sub.add_parser("unpack", help="decode clips of a .jmlib library to BVH (or AMC + ASF for AMC sources)")
+    p.add_argument("library", metavar="LIB.jmlib")
+    p.add_argument("--clip", action="append", metavar="NAME", help="a clip to decode (repeat it; default: all)")
+    p.add_argument("--frames", nargs=2, type=int, metavar=("START", "STOP"), help="decode frames START..STOP-1 only")
+    p.add_argument("--output-dir", "-O", required=True, metavar="DIR", help="write DIR/NAME.bvh (or .amc + .asf)")
+    _add_run_flags(p)
+    p.set_defaults(run=_unpack)
+
     p = sub.add_parser("demo", help="the main job on the bundled sample: compress, decode, measure")
     p.add_argument("--output", default="jaxmoc-demo", help="folder for the .jmoc and decoded .bvh (default jaxmoc-demo)")
     p.add_argument("--target-distortion", type=float, default=5.1, help="distortion target (default 5.1, the paper's)")
@@ -524,7 +641,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        if args.command != "info":
+        if args.command not in ("info", "ls"):
             enable_compilation_cache()
         return args.run(args)
     except (JaxmocError, OSError) as e:

@@ -529,6 +529,67 @@ def c_view_error_scale_negative(tmp, data, mp):
     return ["view", _jmoc(tmp, data), "--compare", _walk(tmp), "--error-scale", "-2"], "--error-scale must be a positive"
 
 
+def _library(tmp, data, name="lib.jmlib"):
+    from jaxmoc.library import library_bytes
+
+    p = tmp / name
+    p.write_bytes(library_bytes([("walk", "walk.bvh", data)]))
+    return p
+
+
+def c_pack_suffix(tmp, data, mp):
+    return ["pack", _walk(tmp), "-o", tmp / "lib.zip"], (str(tmp / "lib.zip"), "must end in .jmlib")
+
+
+def c_pack_output_exists(tmp, data, mp):
+    (tmp / "lib.jmlib").write_bytes(b"keep")
+    return ["pack", _walk(tmp), "-o", tmp / "lib.jmlib"], (str(tmp / "lib.jmlib"), "--force")
+
+
+def c_pack_two_clips_of_one_name(tmp, data, mp):
+    (tmp / "a").mkdir()
+    (tmp / "b").mkdir()
+    shutil.copyfile(WALK, tmp / "a" / "walk.bvh")
+    shutil.copyfile(WALK, tmp / "b" / "Walk.bvh")
+    return ["pack", tmp / "a", tmp / "b", "-o", tmp / "lib.jmlib"], (str(tmp / "b" / "Walk.bvh"), "different names")
+
+
+def c_pack_folder_without_motion(tmp, data, mp):
+    (tmp / "empty").mkdir()
+    (tmp / "empty" / "notes.txt").write_text("no motion here")
+    return ["pack", tmp / "empty", "-o", tmp / "lib.jmlib"], (str(tmp / "empty"), "no .bvh or .amc files")
+
+
+def c_pack_input_missing(tmp, data, mp):
+    return ["pack", tmp / "gone.bvh", "-o", tmp / "lib.jmlib"], tmp / "gone.bvh"
+
+
+def c_ls_index_corrupt(tmp, data, mp):
+    lib = _library(tmp, data)
+    raw = bytearray(lib.read_bytes())
+    raw[-70] ^= 0x5A
+    lib.write_bytes(bytes(raw))
+    return ["ls", lib], (f"{lib} at byte", "the index is corrupt")
+
+
+def c_ls_not_a_library(tmp, data, mp):
+    return ["ls", _jmoc(tmp, data)], ("walk.jmoc at byte 0", "not a .jmlib library")
+
+
+def c_unpack_unknown_clip(tmp, data, mp):
+    return ["unpack", _library(tmp, data), "--clip", "jump", "-O", tmp / "out"], ("no clip named 'jump'", "jaxmoc ls")
+
+
+def c_unpack_frames_outside(tmp, data, mp):
+    return ["unpack", _library(tmp, data), "--frames", "0", "5000", "-O", tmp / "out"], "--frames 0 5000: not inside"
+
+
+def c_unpack_output_exists(tmp, data, mp):
+    (tmp / "out").mkdir()
+    (tmp / "out" / "walk.bvh").write_text("keep")
+    return ["unpack", _library(tmp, data), "-O", tmp / "out"], (str(tmp / "out" / "walk.bvh"), "--force")
+
+
 CASES = {name[2:].replace("_", "-"): case for name, case in dict(globals()).items() if name.startswith("c_")}
 
 

@@ -1,0 +1,97 @@
+"""Motion libraries (issue #14, first step): all of ``../shared/data/cmu`` packed into one ``.jmlib``.
+
+    python benchmarks/library.py
+
+Packs every BVH and AMC file of the shared data at fixed settings (k = 12, 3 dropped levels,
+2 cm steps) with ``jaxmoc pack`` in one process, and reports the library's bytes against the sum
+of the single ``.jmoc`` files per skeleton family, the pack's wall time, and the time to read and
+decode a 120-frame window of one clip from the library against decoding it from its own file
+(both after compile). Writes ``benchmarks/results/library.json`` and ``library.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = Path(os.environ.get("JAXMOC_DATA", ROOT.parent / "shared" / "data" / "cmu"))
+RESULTS = ROOT / "benchmarks" / "results"
+SETTINGS = ["-k", "12", "--drop-levels", "3", "--step", "2"]
+
+
+def family(source: str, fmt: str) -> str:
+    if fmt == "asf":
+        return "CMU ASF/AMC"
+    for suffix, name in (("_max", "cgspeed 3dsMax BVH (31 joints)"), ("_mb", "cgspeed Motionbuilder BVH (31 joints)"),
+                         ("_daz", "cgspeed Daz BVH (43 joints)")):
+        if Path(source).stem.endswith(suffix):
+            return name
+    return "Bandai Namco BVH (22 joints)"
+
+
+def main() -> None:
+    import jaxmoc
+    from jaxmoc.library import Library
+
+    jaxmoc.enable_compilation_cache()
+    with tempfile.TemporaryDirectory() as tmp:
+        lib_path = Path(tmp) / "cmu.jmlib"
+        start = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "jaxmoc", "pack", str(DATA), "-o", str(lib_path), *SETTINGS, "-q"],
+                       check=True)
+        pack_s = time.perf_counter() - start
+        lib = Library(lib_path)
+        groups = defaultdict(lambda: {"clips": 0, "frames": 0, "library_bytes": 0, "single_bytes": 0})
+        for name in lib.names:
+            info = lib.info(name)
+            g = groups[family(info.source, info.format)]
+            g["clips"] += 1
+            g["frames"] += info.frames
+            g["library_bytes"] += info.length
+            g["single_bytes"] += len(lib.jmoc(name))
+        skeleton_bytes = sum(length for _, length, _ in lib._skeletons)
+        total = lib_path.stat().st_size
+        single = sum(g["single_bytes"] for g in groups.values())
+        # one clip's 120-frame window: from the library, and from its own file (after compile)
+        name = "07_05"
+        data = lib.jmoc(name)
+        for _ in range(2):
+            t = time.perf_counter()
+            lib.decode(name, frames=(200, 320))
+            from_library = time.perf_counter() - t
+            t = time.perf_counter()
+            jaxmoc.codec.decode(data, frames=(200, 320))
+            from_file = time.perf_counter() - t
+        result = {"clips": len(lib), "library_bytes": total, "single_bytes": single, "skeleton_blob_bytes": skeleton_bytes,
+                  "skeletons": len(lib._skeletons), "pack_s": pack_s, "families": groups,
+                  "window": {"clip": name, "frames": [200, 320], "from_library_s": from_library, "from_file_s": from_file}}
+        lib.close()
+    (RESULTS / "library.json").write_text(json.dumps(result, indent=1) + "\n")
+    lines = ["# A motion library of the shared data (`python benchmarks/library.py`)", "",
+             f"All {result['clips']} BVH and AMC files of `../shared/data/cmu`, `jaxmoc pack` at fixed settings "
+             f"({' '.join(SETTINGS)}), one process, this 2-core machine: {pack_s:.0f} s wall (compiles included). "
+             f"Library: {total:,} bytes against {single:,} for the single `.jmoc` files "
+             f"({100 * (total / single - 1):+.1f} %); {result['skeletons']} distinct skeletons "
+             f"({skeleton_bytes:,} bytes stored once).", "",
+             "| family | clips | frames | clip bytes in the library | single files | change |", "|---|---|---|---|---|---|"]
+    for name, g in sorted(groups.items()):
+        lines.append(f"| {name} | {g['clips']} | {g['frames']} | {g['library_bytes']:,} | {g['single_bytes']:,} | "
+                     f"{100 * (g['library_bytes'] / g['single_bytes'] - 1):+.1f} % |")
+    w = result["window"]
+    lines += ["", "Clip bytes exclude the shared skeletons and the index (both in the library total).", "",
+              f"Frames {w['frames'][0]}..{w['frames'][1] - 1} of {w['clip']}, after compile: "
+              f"{1000 * w['from_library_s']:.0f} ms read and decoded from the library, "
+              f"{1000 * w['from_file_s']:.0f} ms decoded from its own `.jmoc` bytes."]
+    (RESULTS / "library.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,278 @@
+"""Motion libraries: many clips in one ``.jmlib`` file, each readable and decodable on its own.
+
+A library holds ``.jmoc`` files as they are written by :func:`jaxmoc.compress`, less their
+skeleton section, which clips of one skeleton share. A reader opens the footer and the index,
+then reads a clip's bytes (and its skeleton's) by their offsets: no other byte of the file. The
+``.jmoc`` it rebuilds is byte for byte the one the single-file compression wrote (checked when
+the library is written), so a clip decodes exactly as its own file would.
+
+Layout (integers little-endian)::
+
+    offset   size  field
+    0        8     magic b"JMLIB\\r\\n\\x1a"
+    8        2     format version (1)
+    10       6     reserved, zero
+    16       ...   blobs, each a ``.jmoc`` container (jaxmoc.bitstream): every distinct skeleton
+                   (one ``SKEL`` section), then every clip (its sections less ``SKEL``)
+    I        L     the index: zlib-compressed JSON (below)
+    end-56   8     I, the index's offset
+    end-48   8     L, its length
+    end-40   32    SHA-256 of the index bytes
+    end-8    8     magic b"JMLIBEND"
+
+The index: ``{"format": 1, "skeletons": [{"offset", "length", "crc32"}], "clips": [{"name",
+"source", "format", "representation", "frames", "frame_time", "skeleton", "skeleton_at",
+"offset", "length", "crc32"}]}``; ``skeleton`` is an index into ``skeletons`` and
+``skeleton_at`` the position of the ``SKEL`` section among the clip's sections. Every blob's
+CRC-32 is in the index (and in the blob: each is a checked container), so a corrupt clip is
+refused by name while the others read.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import io
+import json
+import os
+import struct
+import zlib
+from pathlib import Path
+
+from .bitstream import container_version, pack, unpack
+from .errors import JaxmocError, JmocFormatError
+
+__all__ = ["Library", "write_library", "library_bytes", "LIBRARY_VERSION", "MAGIC", "FOOTER_MAGIC"]
+
+MAGIC = b"JMLIB\r\n\x1a"
+FOOTER_MAGIC = b"JMLIBEND"
+LIBRARY_VERSION = 1
+_HEADER = struct.Struct("<8sH6x")
+_FOOTER = struct.Struct("<QQ32s8s")
+#: The largest index a reader accepts (about 200 bytes a clip: a million clips).
+MAX_INDEX_BYTES = 1 << 28
+SKEL = b"SKEL"
+
+
+def _digest(data: bytes) -> int:
+    """A blob's checksum in the index: CRC-32 (corruption, not forgery, is what it guards
+    against; the index itself is covered by SHA-256 in the footer)."""
+    return zlib.crc32(data)
+
+
+def library_bytes(clips) -> bytes:
+    """The ``.jmlib`` bytes of ``clips``, ``[(name, source name, .jmoc bytes), ...]`` in the order
+    given (names must differ). Each clip is checked: its container and header valid, and the
+    ``.jmoc`` rebuilt from the library identical to the one given."""
+    from .codec import read_sections
+
+    out = bytearray(_HEADER.pack(MAGIC, LIBRARY_VERSION))
+    skeletons: list[dict] = []
+    by_text: dict[bytes, int] = {}
+    entries = []
+    seen = set()
+    for name, source, data in clips:
+        if name in seen:
+            raise JaxmocError(f"{source}: a second clip named {name!r}; every clip of a library needs its own name")
+        seen.add(name)
+        sections, meta = read_sections(data, source)
+        tags = list(sections)
+        skeleton_text = sections[SKEL][0]
+        if skeleton_text not in by_text:
+            blob = pack([(SKEL, skeleton_text)], 1)
+            by_text[skeleton_text] = len(skeletons)
+            skeletons.append({"offset": len(out), "length": len(blob), "crc32": _digest(blob)})
+            out += blob
+        version = container_version(data)
+        blob = pack([(tag, sections[tag][0]) for tag in tags if tag != SKEL], version)
+        entry = {"name": name, "source": source, "format": meta["format"], "representation": meta["representation"],
+                 "frames": int(meta["frames"]), "frame_time": float(meta["frame_time"]),
+                 "skeleton": by_text[skeleton_text], "skeleton_at": tags.index(SKEL),
+                 "offset": len(out), "length": len(blob), "crc32": _digest(blob)}
+        if _rebuilt(blob, skeleton_text, entry["skeleton_at"], source) != bytes(data):
+            raise JaxmocError(f"{source}: its .jmoc does not rebuild byte for byte from a library; "
+                              "re-compress it with this version of jaxmoc")
+        entries.append(entry)
+        out += blob
+    index = zlib.compress(json.dumps({"format": LIBRARY_VERSION, "skeletons": skeletons, "clips": entries},
+                                     separators=(",", ":"), ensure_ascii=False).encode("utf-8"), 9)
+    offset = len(out)
+    out += index
+    out += _FOOTER.pack(offset, len(index), hashlib.sha256(index).digest(), FOOTER_MAGIC)
+    return bytes(out)
+
+
+def write_library(path, clips, force: bool = False, inputs=()) -> int:
+    """Write :func:`library_bytes` of ``clips`` to ``path`` atomically; returns its size."""
+    from .io import atomic_write
+
+    data = library_bytes(clips)
+    atomic_write(path, data, force, inputs=inputs)
+    return len(data)
+
+
+def _rebuilt(blob: bytes, skeleton_text: bytes, at: int, where) -> bytes:
+    """The ``.jmoc`` of a clip blob with its skeleton section put back in its place."""
+    sections = list((tag, payload) for tag, (payload, _) in unpack(blob, where).items())
+    sections.insert(at, (SKEL, skeleton_text))
+    return pack(sections, container_version(blob))
+
+
+@dataclasses.dataclass(frozen=True)
+class ClipInfo:
+    """One clip's index entry: ``frames`` at ``frame_time`` seconds, its source file's name and
+    format (``"bvh"`` or ``"asf"``), representation, and where its bytes are."""
+
+    name: str
+    source: str
+    format: str
+    representation: str
+    frames: int
+    frame_time: float
+    skeleton: int
+    offset: int
+    length: int
+
+    @property
+    def frame_rate(self) -> float:
+        return 1.0 / self.frame_time
+
+
+class Library:
+    """A read-only ``.jmlib`` library: ``names``, ``info(name)``, ``lib[name]`` (a decoded
+    :class:`~jaxmoc.skeleton.Motion`), ``decode(name, frames=(a, b))`` for a window, and
+    ``jmoc(name)`` for the clip's ``.jmoc`` bytes.
+
+    Opening reads the footer and the index only; each clip read reads its own bytes and its
+    skeleton's, nothing else, so a library serves as the data source of a training loop without
+    unpacking it. ``source`` is a path or a binary file object with ``seek`` and ``read``.
+    Corrupt or truncated libraries raise :class:`~jaxmoc.errors.JmocFormatError` naming the byte
+    offset (and the clip, for a clip's bytes); a corrupt clip leaves the others readable.
+    """
+
+    def __init__(self, source):
+        if isinstance(source, (str, os.PathLike)):
+            from .io import check_input
+
+            self.path = check_input(source)
+            self._file = open(self.path, "rb")
+            self._owned = True
+        else:
+            self.path, self._file, self._owned = None, source, False
+        self._label = str(self.path) if self.path is not None else "<library>"
+        try:
+            self._read_index()
+        except BaseException:
+            self.close()
+            raise
+
+    # -- reading -------------------------------------------------------------------------------
+
+    def _fail(self, offset: int | None, message: str):
+        raise JmocFormatError(self._label, offset, message)
+
+    def _read_at(self, offset: int, length: int) -> bytes:
+        self._file.seek(offset)
+        data = self._file.read(length)
+        if len(data) != length:
+            self._fail(offset + len(data), f"truncated: {length} bytes expected at byte {offset}, the file ends first")
+        return data
+
+    def _read_index(self) -> None:
+        size = self._file.seek(0, io.SEEK_END)
+        if size < _HEADER.size + _FOOTER.size:
+            self._fail(0 if size == 0 else size, "too short for a .jmlib header and footer: truncated, or not a library")
+        magic, version = _HEADER.unpack(self._read_at(0, _HEADER.size))
+        if magic != MAGIC:
+            self._fail(0, "wrong magic bytes: not a .jmlib library")
+        if version != LIBRARY_VERSION:
+            self._fail(8, f"library format version {version} is not supported (this jaxmoc reads {LIBRARY_VERSION})")
+        footer_at = size - _FOOTER.size
+        offset, length, digest, end = _FOOTER.unpack(self._read_at(footer_at, _FOOTER.size))
+        if end != FOOTER_MAGIC:
+            self._fail(footer_at, "no library footer at the end: the file is truncated or corrupt")
+        if not (_HEADER.size <= offset and offset + length == footer_at and length <= MAX_INDEX_BYTES):
+            self._fail(footer_at, f"the footer's index range {offset}..{offset + length} does not end at the footer")
+        raw = self._read_at(offset, length)
+        if hashlib.sha256(raw).digest() != digest:
+            self._fail(offset, "the index is corrupt (checksum mismatch)")
+        try:
+            index = json.loads(zlib.decompress(raw).decode("utf-8"))
+            self._skeletons = [(int(s["offset"]), int(s["length"]), int(s["crc32"])) for s in index["skeletons"]]
+            clips = [ClipInfo(str(c["name"]), str(c["source"]), str(c["format"]), str(c["representation"]),
+                              int(c["frames"]), float(c["frame_time"]), int(c["skeleton"]), int(c["offset"]),
+                              int(c["length"])) for c in index["clips"]]
+            self._extra = {str(c["name"]): (int(c["skeleton_at"]), int(c["crc32"])) for c in index["clips"]}
+        except (ValueError, KeyError, TypeError, zlib.error) as e:
+            self._fail(offset, f"the index does not parse ({type(e).__name__})")
+        for c in clips:
+            ranges = [(c.offset, c.length)] + ([self._skeletons[c.skeleton][:2]] if 0 <= c.skeleton < len(self._skeletons) else [])
+            if c.skeleton not in range(len(self._skeletons)) or any(
+                    not (_HEADER.size <= o and o + n <= offset) for o, n in ranges):
+                self._fail(offset, f"the index places clip {c.name!r} outside the library's blobs")
+        self._clips = {c.name: c for c in clips}
+        if len(self._clips) != len(clips):
+            self._fail(offset, "the index names a clip twice")
+
+    def _blob(self, offset: int, length: int, checksum: int, what: str) -> bytes:
+        data = self._read_at(offset, length)
+        if _digest(data) != checksum:
+            self._fail(offset, f"{what} (bytes {offset}..{offset + length}) is corrupt (checksum mismatch); "
+                               "the other clips are unaffected")
+        return data
+
+    # -- the public face -------------------------------------------------------------------------
+
+    @property
+    def names(self) -> list[str]:
+        """The clips' names, in the library's order."""
+        return list(self._clips)
+
+    def __len__(self) -> int:
+        return len(self._clips)
+
+    def __iter__(self):
+        return iter(self._clips)
+
+    def __contains__(self, name) -> bool:
+        return name in self._clips
+
+    def info(self, name: str) -> ClipInfo:
+        try:
+            return self._clips[name]
+        except KeyError:
+            raise JaxmocError(f"{self._label}: no clip named {name!r} (it holds {len(self)}; `jaxmoc ls` lists them)") from None
+
+    def jmoc(self, name: str) -> bytes:
+        """The clip's ``.jmoc`` bytes, as its single-file compression wrote them."""
+        c = self.info(name)
+        at, sha = self._extra[name]
+        blob = self._blob(c.offset, c.length, sha, f"clip {name!r}")
+        skeleton = self._blob(*self._skeletons[c.skeleton], f"the skeleton of clip {name!r}")
+        where = f"{self._label} (clip {name!r})"
+        return _rebuilt(blob, unpack(skeleton, where)[SKEL][0], at, where)
+
+    def decode(self, name: str, frames: tuple[int, int] | None = None):
+        """The clip decoded (:class:`~jaxmoc.codec.Decoded`), or frames ``a .. b-1`` of it."""
+        from .codec import decode
+
+        return decode(self.jmoc(name), f"{self._label} (clip {name!r})", frames=frames)
+
+    def __getitem__(self, name: str):
+        return self.decode(name).motion
+
+    def close(self) -> None:
+        if self._owned and self._file is not None:
+            self._file.close()
+        self._file = None
+
+    def __enter__(self) -> "Library":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def clip_name(path) -> str:
+    """A clip's name in a library: its file's name less the suffix."""
+    return Path(path).stem

@@ -1,0 +1,151 @@
+"""Motion libraries (``.jmlib``): pack, list, read one clip by its byte range, refuse corruption."""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+import jaxmoc
+import jaxmoc.cli
+from jaxmoc.codec import CodecSettings
+from jaxmoc.errors import JmocFormatError
+from jaxmoc.library import Library, library_bytes
+
+from helpers import data_file
+
+SETTINGS = ["-k", "8", "--drop-levels", "3", "--step", "2"]
+CODEC = CodecSettings(geodesics=8, drop_levels=3, position_step_cm=2.0, root_step_cm=2.0)
+#: A mixed folder: 31-joint BVH, ASF/AMC (two clips of one skeleton), 43-joint BVH, the non-CMU BVH.
+FILES = ["bvh/131_02_max.bvh", "asfamc/07_02.amc", "asfamc/07_04.amc", "asfamc/07.asf", "asfamc/09_06.amc",
+         "asfamc/09.asf", "bvh/05_11_pirouette_daz.bvh", "noncmu/bandai_dataset-2_walk_elderly_004.bvh"]
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    root = tmp_path_factory.mktemp("library")
+    (root / "clips").mkdir()
+    for relative in FILES:
+        shutil.copyfile(data_file(relative), root / "clips" / relative.split("/")[-1])
+    return root
+
+
+@pytest.fixture(scope="module")
+def packed(folder):
+    lib = folder / "all.jmlib"
+    assert jaxmoc.cli.main(["pack", str(folder / "clips"), "-o", str(lib), *SETTINGS, "-q"]) == 0
+    return lib
+
+
+def single_file(folder, name):
+    clips = folder / "clips"
+    path = next(p for p in clips.iterdir() if p.stem == name and p.suffix in (".bvh", ".amc"))
+    return jaxmoc.compress(jaxmoc.load(path), CODEC)
+
+
+def test_every_clip_is_its_single_file_byte_for_byte(packed, folder):
+    with Library(packed) as lib:
+        assert lib.names == ["05_11_pirouette_daz", "07_02", "07_04", "09_06", "131_02_max",
+                             "bandai_dataset-2_walk_elderly_004"]  # the folder's files in name order
+        singles = {name: single_file(folder, name) for name in lib.names}
+        for name in lib.names:
+            assert lib.jmoc(name) == singles[name]
+            info = lib.info(name)
+            header = jaxmoc.codec.read_sections(singles[name])[1]
+            assert (info.frames, info.format, info.representation) == (header["frames"], header["format"], "pga")
+        # one skeleton stored for the two clips of subject 07, and the library smaller than its files
+        assert lib.info("07_02").skeleton == lib.info("07_04").skeleton
+        assert len({lib.info(n).skeleton for n in lib.names}) == 5
+        assert packed.stat().st_size < sum(map(len, singles.values()))
+
+
+def test_ls_lists_every_clip(packed, capsys):
+    assert jaxmoc.cli.main(["ls", str(packed), "--json"]) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [r["name"] for r in rows][:3] == ["05_11_pirouette_daz", "07_02", "07_04"]
+    assert {r["name"]: r["frames"] for r in rows}["09_06"] == 141
+    assert jaxmoc.cli.main(["ls", str(packed)]) == 0
+    table = capsys.readouterr().out.splitlines()
+    assert table[0].split()[:3] == ["name", "frames", "frame_rate"] and len(table) == 7
+
+
+def test_unpack_decodes_a_window_as_the_single_file_does(packed, folder, tmp_path):
+    out = tmp_path / "out"
+    assert jaxmoc.cli.main(["unpack", str(packed), "--clip", "09_06", "--frames", "20", "80", "-O", str(out), "-q"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["09_06.amc", "09_06.asf"]
+    unpacked = jaxmoc.load(out / "09_06.amc", out / "09_06.asf")
+    alone = jaxmoc.decompress(single_file(folder, "09_06"), frames=(20, 80))
+    assert unpacked.num_frames == 60
+    np.testing.assert_allclose(jaxmoc.global_positions(unpacked), jaxmoc.global_positions(alone), atol=1e-4)
+
+
+class CountingFile(io.BytesIO):
+    """A file that records the byte ranges read from it."""
+
+    def __init__(self, data):
+        super().__init__(data)
+        self.reads = []
+
+    def read(self, size=-1):
+        start = self.tell()
+        data = super().read(size)
+        self.reads.append((start, start + len(data)))
+        return data
+
+
+def test_one_clip_reads_only_its_own_bytes_and_the_index(packed):
+    data = packed.read_bytes()
+    f = CountingFile(data)
+    lib = Library(f)
+    index_reads = list(f.reads)
+    assert sum(b - a for a, b in index_reads) < 1000  # header, footer, index
+    info = lib.info("07_04")
+    f.reads.clear()
+    lib.jmoc("07_04")
+    skeleton = lib._skeletons[info.skeleton]
+    assert sorted(f.reads) == sorted([(info.offset, info.offset + info.length), (skeleton[0], skeleton[0] + skeleton[1])])
+
+
+def corrupted(data: bytes, at: int) -> bytes:
+    data = bytearray(data)
+    data[at] ^= 0x5A
+    return bytes(data)
+
+
+def test_a_corrupt_clip_is_refused_by_name_and_the_others_still_read(packed):
+    data = packed.read_bytes()
+    good = Library(io.BytesIO(data))
+    target = good.info("07_02")
+    lib = Library(io.BytesIO(corrupted(data, target.offset + target.length // 2)))
+    with pytest.raises(JmocFormatError, match=r"at byte \d+: clip '07_02' \(bytes \d+\.\.\d+\) is corrupt"):
+        lib.jmoc("07_02")
+    assert lib.jmoc("07_04") == good.jmoc("07_04")  # shares 07_02's skeleton, not its bytes
+    # a corrupt skeleton names the clips it serves
+    shared = good._skeletons[target.skeleton]
+    lib = Library(io.BytesIO(corrupted(data, shared[0] + 20)))
+    with pytest.raises(JmocFormatError, match="the skeleton of clip '07_04'"):
+        lib.jmoc("07_04")
+    assert lib.jmoc("09_06") == good.jmoc("09_06")
+
+
+@pytest.mark.parametrize("damage,message", [
+    (lambda d: d[:-10], "no library footer"),
+    (lambda d: d[:30], "too short for a .jmlib"),
+    (lambda d: b"", "too short for a .jmlib"),
+    (lambda d: b"JMOC" + d[4:], "wrong magic bytes: not a .jmlib"),
+    (lambda d: corrupted(d, len(d) - 70), "the index is corrupt"),
+    (lambda d: corrupted(d, len(d) - 50), "does not end at the footer"),
+])
+def test_a_damaged_library_is_refused_with_one_line(packed, damage, message):
+    with pytest.raises(JmocFormatError, match=message) as caught:
+        Library(io.BytesIO(damage(packed.read_bytes())))
+    assert "\n" not in str(caught.value)
+
+
+def test_two_clips_of_one_name_are_refused():
+    data = jaxmoc.compress(jaxmoc.load(jaxmoc.sample_path("run")), CODEC)
+    with pytest.raises(jaxmoc.JaxmocError, match="a second clip named 'run'"):
+        library_bytes([("run", "a.amc", data), ("run", "b.amc", data)])
