@@ -3,7 +3,8 @@
     python benchmarks/library.py
 
 Packs every BVH and AMC file of the shared data at fixed settings (k = 12, 3 dropped levels,
-2 cm steps) with ``jaxmoc pack`` in one process, and reports the library's bytes against the sum
+2 cm steps) with ``jaxmoc pack`` in this process and on local Dask clusters of 1 and 2 workers
+(checking that the three libraries are identical), and reports the library's bytes against the sum
 of the single ``.jmoc`` files per skeleton family, the pack's wall time, and the time to read and
 decode a 120-frame window of one clip from the library against decoding it from its own file
 (both after compile). Writes ``benchmarks/results/library.json`` and ``library.md``.
@@ -42,11 +43,16 @@ def main() -> None:
 
     jaxmoc.enable_compilation_cache()
     with tempfile.TemporaryDirectory() as tmp:
-        lib_path = Path(tmp) / "cmu.jmlib"
-        start = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "jaxmoc", "pack", str(DATA), "-o", str(lib_path), *SETTINGS, "-q"],
-                       check=True)
-        pack_s = time.perf_counter() - start
+        walls, libraries = {}, {}
+        for workers in (0, 1, 2):  # this process; a local Dask cluster of 1 and of 2 worker processes
+            lib_path = Path(tmp) / f"cmu-{workers}.jmlib"
+            start = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "jaxmoc", "pack", str(DATA), "-o", str(lib_path), *SETTINGS,
+                            "--workers", str(workers), "-q"], check=True)
+            walls[workers] = time.perf_counter() - start
+            libraries[workers] = lib_path.read_bytes()
+        identical = len(set(libraries.values())) == 1
+        pack_s = walls[0]
         lib = Library(lib_path)
         groups = defaultdict(lambda: {"clips": 0, "frames": 0, "library_bytes": 0, "single_bytes": 0})
         for name in lib.names:
@@ -70,13 +76,14 @@ def main() -> None:
             jaxmoc.codec.decode(data, frames=(200, 320))
             from_file = time.perf_counter() - t
         result = {"clips": len(lib), "library_bytes": total, "single_bytes": single, "skeleton_blob_bytes": skeleton_bytes,
-                  "skeletons": len(lib._skeletons), "pack_s": pack_s, "families": groups,
+                  "skeletons": len(lib._skeletons), "pack_s": pack_s, "pack_s_by_workers": walls,
+                  "identical_across_workers": identical, "families": groups,
                   "window": {"clip": name, "frames": [200, 320], "from_library_s": from_library, "from_file_s": from_file}}
         lib.close()
     (RESULTS / "library.json").write_text(json.dumps(result, indent=1) + "\n")
     lines = ["# A motion library of the shared data (`python benchmarks/library.py`)", "",
              f"All {result['clips']} BVH and AMC files of `../shared/data/cmu`, `jaxmoc pack` at fixed settings "
-             f"({' '.join(SETTINGS)}), one process, this 2-core machine: {pack_s:.0f} s wall (compiles included). "
+             f"({' '.join(SETTINGS)}), this 2-core machine: {pack_s:.0f} s wall in one process (compiles included). "
              f"Library: {total:,} bytes against {single:,} for the single `.jmoc` files "
              f"({100 * (total / single - 1):+.1f} %); {result['skeletons']} distinct skeletons "
              f"({skeleton_bytes:,} bytes stored once).", "",
@@ -84,6 +91,13 @@ def main() -> None:
     for name, g in sorted(groups.items()):
         lines.append(f"| {name} | {g['clips']} | {g['frames']} | {g['library_bytes']:,} | {g['single_bytes']:,} | "
                      f"{100 * (g['library_bytes'] / g['single_bytes'] - 1):+.1f} % |")
+    per_clip = {w: walls[w] / result["clips"] for w in walls}
+    lines += ["", "| workers | wall s | clips per minute | s per clip |", "|---|---|---|---|"]
+    for w, wall in walls.items():
+        lines.append(f"| {w if w else '0 (this process)'} | {wall:.1f} | {60 * result['clips'] / wall:.0f} | {per_clip[w]:.2f} |")
+    lines += ["", f"The three libraries are {'byte for byte identical' if identical else 'NOT identical'}. "
+              "Each run is a new `jaxmoc pack` process: its start-up, the workers' start-up (each imports JAX and "
+              "loads or compiles what it runs) and the single write are in the wall times."]
     w = result["window"]
     lines += ["", "Clip bytes exclude the shared skeletons and the index (both in the library total).", "",
               f"Frames {w['frames'][0]}..{w['frames'][1] - 1} of {w['clip']}, after compile: "

@@ -18,6 +18,7 @@ file cannot be found: any change of the code or the libraries changes the key.
 from __future__ import annotations
 
 import collections
+import functools
 import hashlib
 import os
 import tempfile
@@ -141,14 +142,20 @@ def _environment() -> str:
         import optimistix
 
         device = jax.devices()[0]
-        source = hashlib.sha256()
-        for file in sorted(Path(__file__).parent.rglob("*.py")):
-            source.update(file.relative_to(Path(__file__).parent).as_posix().encode())
-            source.update(file.read_bytes())
         _environment_text = "|".join([
             jax.__version__, jaxlib.__version__, equinox.__version__, lineax.__version__, optimistix.__version__,
-            device.platform, device.device_kind, source.hexdigest()])
+            device.platform, device.device_kind, source_digest()])
     return _environment_text
+
+
+@functools.lru_cache(maxsize=1)
+def source_digest() -> str:
+    """SHA-256 of jaxmoc's own source (every ``.py`` file, with its path): what a change of code changes."""
+    source = hashlib.sha256()
+    for file in sorted(Path(__file__).parent.rglob("*.py")):
+        source.update(file.relative_to(Path(__file__).parent).as_posix().encode())
+        source.update(file.read_bytes())
+    return source.hexdigest()
 
 
 def _path(key: str) -> Path:

@@ -436,11 +436,15 @@ def _motion_files(paths) -> list[Path]:
 
 
 def _pack(args) -> int:
-    from .library import clip_name, write_library
+    from .cache import cache_dir
+    from .library import clip_name
+    from .packing import PackJob, pack, parts_folder
 
     sources = _motion_files(args.inputs)
     skeleton = _input(args.skeleton) if args.skeleton else None
     out = _output(args.output, args.force, (*sources, skeleton), "pack")
+    if args.workers is not None and args.workers < 0:
+        raise JaxmocError(f"--workers must be 0 (this process) or more, got {args.workers}")
     seen = {}
     for source in sources:  # names are the files' stems: two alike would collide in the library
         name = unicodedata.normalize("NFC", clip_name(source)).casefold()
@@ -448,20 +452,34 @@ def _pack(args) -> int:
             raise JaxmocError(f"{source}: its clip name {clip_name(source)!r} is also {seen[name]}'s; "
                               "give them different names")
         seen[name] = source
-    progress = _progress_bar(args, "pack", len(sources))
-    clips, raw = [], 0
-    for i, source in enumerate(sources):
-        progress.update(i, note=source.name)
-        motion = _load(source, skeleton)
-        encoded = _compress_motion(motion, args, on_trial=_trial_note(progress, f"{source.name}: "))
-        clips.append((clip_name(source), source.name, encoded.data))
-        raw += motion.num_frames * motion.skeleton.num_channels * 4
-    progress.update(len(sources), note="writing")
-    size = write_library(out, clips, args.force, inputs=(*sources, skeleton))
+    settings, fixed = _settings(args)
+    targets = (args.target_distortion, args.max_error_cm, args.max_end_joint_error_cm)
+    jobs = [PackJob(clip_name(p), str(p), None if skeleton is None else str(skeleton), settings, frozenset(fixed),
+                    args.representation, targets) for p in sources]
+    import importlib.util
+
+    has_dask = importlib.util.find_spec("distributed") is not None
+    workers = args.workers
+    if workers is None:  # by default, a worker process per core where Dask is installed
+        workers = 0 if args.scheduler or not has_dask else (os.cpu_count() or 1)
+    if (workers or args.scheduler) and not has_dask:
+        from .packing import DASK_EXTRA
+
+        raise JaxmocError(f"packing on Dask workers needs Dask: {DASK_EXTRA} (or pack in this process: --workers 0)")
+    progress = _progress_bar(args, "pack", len(jobs))
+    count = {"done": 0}
+
+    def on_clip(job, resumed):
+        count["done"] += 1
+        progress.update(count["done"], note=f"{job.name}{' (resumed)' if resumed else ''}")
+
+    result = pack(jobs, out, workers=workers, scheduler=args.scheduler, cache=cache_dir(), force=args.force,
+                  inputs=(*sources, skeleton), on_clip=on_clip)
     progress.close()
-    single = sum(len(data) for _, _, data in clips)
-    print(f"{out}: {len(clips)} clips, {size} bytes (their single .jmoc files: {single} bytes), "
-          f"ratio {raw / size:.1f}:1")
+    where = f"on {args.scheduler}" if args.scheduler else (f"{workers} workers" if workers else "in this process")
+    resumed = f", {result['resumed']} resumed from {parts_folder(out)}" if result["resumed"] else ""
+    print(f"{out}: {result['clips']} clips, {result['bytes']} bytes (their single .jmoc files: "
+          f"{result['single_bytes']} bytes), {where}{resumed}")
     return 0
 
 
@@ -612,6 +630,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("pack", help="compress motion files (or folders of them) into one .jmlib library")
     p.add_argument("inputs", nargs="+", metavar="DIR|FILE", help="BVH/AMC files, or folders searched for them")
     p.add_argument("--output", "-o", required=True, metavar="LIB.jmlib", help="the library to write")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="compress on a local Dask cluster of N worker processes (0: in this process; "
+                        "default: one per core where Dask is installed)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="compress on the Dask cluster at ADDRESS (tcp://HOST:PORT)")
     _add_codec_flags(p)
     _add_run_flags(p)
     p.set_defaults(run=_pack)

@@ -564,6 +564,18 @@ def c_pack_input_missing(tmp, data, mp):
     return ["pack", tmp / "gone.bvh", "-o", tmp / "lib.jmlib"], tmp / "gone.bvh"
 
 
+def c_pack_on_workers_without_dask(tmp, data, mp):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    mp.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "distributed" else real(name, *a))
+    return ["pack", _walk(tmp), "-o", tmp / "lib.jmlib", "--workers", "2"], "pip install 'jaxmoc[library]'"
+
+
+def c_pack_negative_workers(tmp, data, mp):
+    return ["pack", _walk(tmp), "-o", tmp / "lib.jmlib", "--workers", "-1"], "--workers must be 0"
+
+
 def c_ls_index_corrupt(tmp, data, mp):
     lib = _library(tmp, data)
     raw = bytearray(lib.read_bytes())

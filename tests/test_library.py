@@ -24,13 +24,18 @@ FILES = ["bvh/131_02_max.bvh", "asfamc/07_02.amc", "asfamc/07_04.amc", "asfamc/0
          "asfamc/09.asf", "bvh/05_11_pirouette_daz.bvh", "noncmu/bandai_dataset-2_walk_elderly_004.bvh"]
 
 
-@pytest.fixture(scope="module")
-def folder(tmp_path_factory):
-    root = tmp_path_factory.mktemp("library")
+def copied(tmp_path_factory, name, files):
+    """A folder ``NAME/clips`` holding copies of the shared ``files``."""
+    root = tmp_path_factory.mktemp(name)
     (root / "clips").mkdir()
-    for relative in FILES:
+    for relative in files:
         shutil.copyfile(data_file(relative), root / "clips" / relative.split("/")[-1])
     return root
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    return copied(tmp_path_factory, "library", FILES)
 
 
 @pytest.fixture(scope="module")
@@ -149,3 +154,109 @@ def test_two_clips_of_one_name_are_refused():
     data = jaxmoc.compress(jaxmoc.load(jaxmoc.sample_path("run")), CODEC)
     with pytest.raises(jaxmoc.JaxmocError, match="a second clip named 'run'"):
         library_bytes([("run", "a.amc", data), ("run", "b.amc", data)])
+
+
+# -- packing on Dask, and resuming ---------------------------------------------------------------
+
+import os  # noqa: E402
+import signal  # noqa: E402
+import socket  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+from helpers import ROOT  # noqa: E402
+
+CACHE = os.environ.get("JAXMOC_CACHE", str(ROOT / ".jax_cache"))
+SMALL = ["asfamc/07_02.amc", "asfamc/07_04.amc", "asfamc/07.asf", "asfamc/09_06.amc", "asfamc/09.asf"]
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    """Three AMC clips and the library ``--workers 0`` makes of them (the reference bytes)."""
+    root = copied(tmp_path_factory, "small", SMALL)
+    reference = root / "reference.jmlib"
+    assert jaxmoc.cli.main(["pack", str(root / "clips"), "-o", str(reference), *SETTINGS, "--workers", "0", "-q"]) == 0
+    return root, reference.read_bytes()
+
+
+def test_two_local_dask_workers_write_the_same_library(small, tmp_path, capsys):
+    root, reference = small
+    lib = tmp_path / "two.jmlib"
+    assert jaxmoc.cli.main(["pack", str(root / "clips"), "-o", str(lib), *SETTINGS, "--workers", "2", "-q"]) == 0
+    assert "2 workers" in capsys.readouterr().out
+    assert lib.read_bytes() == reference
+    assert not (tmp_path / "two.jmlib.parts").exists()  # the parts are gone once the library is written
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_a_scheduler_and_a_worker_started_apart_pack_through_scheduler(small, tmp_path, capsys):
+    root, reference = small
+    port = free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    env = dict(os.environ, JAXMOC_CACHE=CACHE)
+    dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
+    scheduler = subprocess.Popen(dask + ["--host", "127.0.0.1", "--port", str(port), "--no-dashboard"], env=env,
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
+                               "--no-dashboard"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        lib = tmp_path / "remote.jmlib"
+        assert jaxmoc.cli.main(["pack", str(root / "clips"), "-o", str(lib), *SETTINGS, "--scheduler", address, "-q"]) == 0
+        assert f"on {address}" in capsys.readouterr().out
+        assert lib.read_bytes() == reference
+    finally:
+        for process in (worker, scheduler):
+            process.terminate()
+        for process in (worker, scheduler):
+            try:
+                process.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                process.kill()
+
+
+def test_a_killed_pack_resumes_and_writes_the_same_library(small, tmp_path, capsys):
+    root, reference = small
+    lib = tmp_path / "resumed.jmlib"
+    parts = tmp_path / "resumed.jmlib.parts"
+    command = [sys.executable, "-m", "jaxmoc", "pack", str(root / "clips"), "-o", str(lib), *SETTINGS, "--workers", "0", "-q"]
+    process = subprocess.Popen(command, env=dict(os.environ, JAXMOC_CACHE=CACHE), stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while not list(parts.glob("*.key")) and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    process.send_signal(signal.SIGKILL)  # mid-way: one clip finished, the others not
+    process.wait()
+    finished = sorted(p.stem for p in parts.glob("*.key"))
+    assert not lib.exists() and 1 <= len(finished) < 3, finished
+    assert jaxmoc.cli.main(["pack", str(root / "clips"), "-o", str(lib), *SETTINGS, "--workers", "0", "-q"]) == 0
+    assert f"{len(finished)} resumed" in capsys.readouterr().out
+    assert lib.read_bytes() == reference and not parts.exists()
+
+
+def test_a_part_made_with_other_settings_is_redone(small, tmp_path, capsys):
+    root, reference = small
+    lib = tmp_path / "changed.jmlib"
+    parts = tmp_path / "changed.jmlib.parts"
+    parts.mkdir()
+    (parts / "07_02.jmoc").write_bytes(b"not what these settings make")
+    (parts / "07_02.key").write_text("another job")
+    assert jaxmoc.cli.main(["pack", str(root / "clips"), "-o", str(lib), *SETTINGS, "--workers", "0", "-q"]) == 0
+    assert "resumed" not in capsys.readouterr().out
+    assert lib.read_bytes() == reference
+
+
+def test_a_part_key_is_the_same_in_every_process(small):
+    """The key must not follow the hash seed of the process that wrote it (a set's order does)."""
+    root, _ = small
+    code = ("import sys; from jaxmoc.packing import PackJob; from jaxmoc.codec import CodecSettings; "
+            "print(PackJob('07_02', sys.argv[1], None, CodecSettings(), frozenset({'geodesics', 'drop_levels', "
+            "'position_step_cm', 'root_step_cm'}), 'auto', (5.1, None, None)).key())")
+    keys = {subprocess.run([sys.executable, "-c", code, str(root / "clips" / "07_02.amc")], capture_output=True, text=True,
+                           env=dict(os.environ, PYTHONHASHSEED=str(seed)), check=True).stdout for seed in (1, 2, 3)}
+    assert len(keys) == 1

@@ -1,0 +1,166 @@
+"""Packing a library: every clip compressed (in this process, or on a Dask cluster), the finished
+ones kept beside the library so that an interrupted pack resumes, then one ``.jmlib`` written.
+
+A clip is a :class:`PackJob` (a source file and what to compress it to), done by
+:func:`compress_job` wherever it runs. Finished clips are written as parts in ``LIB.jmlib.parts/``
+(``NAME.jmoc`` and ``NAME.key``, atomically); a part is reused when its key matches: the job,
+the SHA-256 of the source (and skeleton) file, and the digest of jaxmoc's own code. The library
+is built from the parts in the jobs' order, so its bytes do not depend on how many workers made
+them or in what order they finished; the parts folder is removed once it is written.
+
+Dask (``pip install 'jaxmoc[library]'``, ``dask.distributed``) runs the jobs on a local cluster
+of worker processes or on an existing one (``scheduler``); workers turn on the compilation cache
+at the folder given, so that on a shared file system each solve compiles once for all.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Callable
+
+from .codec import CodecSettings
+from .errors import JaxmocError
+
+__all__ = ["PackJob", "compress_job", "pack", "parts_folder", "DASK_EXTRA"]
+
+DASK_EXTRA = "pip install 'jaxmoc[library]'"
+
+
+@dataclasses.dataclass(frozen=True)
+class PackJob:
+    """One clip to compress: ``source`` (a BVH or AMC path), its ASF ``skeleton`` (None: found as
+    :func:`jaxmoc.load` finds it), the settings, the fields of them kept fixed by rate control,
+    the representation to search, and the targets (``target_distortion``, ``max_error_cm``,
+    ``max_end_joint_error_cm``; None where not set)."""
+
+    name: str
+    source: str
+    skeleton: str | None = None
+    settings: CodecSettings = CodecSettings()
+    fixed: frozenset = frozenset()
+    representation: str = "auto"
+    targets: tuple = (None, None, None)
+
+    def key(self) -> str:
+        """What the part of this job depends on, as text: a different key means redo it."""
+        from .cache import source_digest
+
+        files = [hashlib.sha256(Path(p).read_bytes()).hexdigest() for p in (self.source, self.skeleton) if p]
+        # every field spelled out in a fixed order (a set's repr follows the process's hash seed)
+        return json.dumps({"name": self.name, "settings": repr(self.settings), "fixed": sorted(self.fixed),
+                           "representation": self.representation, "targets": list(self.targets),
+                           "files": files, "code": source_digest()})
+
+
+def compress_job(job: PackJob, cache: str | None = None) -> bytes:
+    """The ``.jmoc`` bytes of one job (run in this process or on a worker)."""
+    from .api import encode_motion
+    from .io import load
+
+    if cache is not None:
+        from .cache import enable_compilation_cache
+
+        enable_compilation_cache(cache)
+    motion = load(job.source, job.skeleton)
+    target_distortion, max_error_cm, max_end_joint_error_cm = job.targets
+    return encode_motion(motion, job.settings, fixed=job.fixed, representation=job.representation,
+                         target_distortion=target_distortion, max_error_cm=max_error_cm,
+                         max_end_joint_error_cm=max_end_joint_error_cm).data
+
+
+def parts_folder(library) -> Path:
+    """Where the finished clips of a pack into ``library`` wait: ``LIB.jmlib.parts`` beside it."""
+    library = Path(library)
+    return library.with_name(library.name + ".parts")
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.part")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def _finished(folder: Path, job: PackJob) -> bytes | None:
+    """The part of ``job`` if one is there and its key matches."""
+    data, key = folder / f"{job.name}.jmoc", folder / f"{job.name}.key"
+    try:
+        if key.read_text() == job.key():
+            return data.read_bytes()
+    except OSError:
+        pass
+    return None
+
+
+def _cluster(workers: int | None, scheduler: str | None):
+    """A Dask client: on ``scheduler``, or on a new local cluster of ``workers`` processes."""
+    try:
+        import logging
+
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise JaxmocError(f"packing on Dask workers needs Dask: {DASK_EXTRA} (or pack in this process: --workers 0)") from None
+    if scheduler is not None:
+        try:
+            return Client(scheduler, timeout=10), None
+        except (OSError, TimeoutError) as e:
+            raise JaxmocError(f"cannot reach the Dask scheduler at {scheduler}: {e}") from None
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                           silence_logs=logging.ERROR)
+    return Client(cluster), cluster
+
+
+def pack(jobs: list[PackJob], library, *, workers: int = 0, scheduler: str | None = None, cache: str | None = None,
+         force: bool = False, inputs=(), on_clip: Callable[[PackJob, bool], None] | None = None) -> dict:
+    """Compress every job and write the library; returns ``{"bytes", "clips", "resumed", "single_bytes"}``.
+
+    ``workers`` 0 compresses in this process; more, on a local Dask cluster of that many worker
+    processes; ``scheduler`` (``tcp://HOST:PORT``), on that cluster. Finished clips are kept in
+    :func:`parts_folder` until the library is written, so a pack that stops resumes without redoing
+    them. ``on_clip(job, resumed)`` is called as each clip is done.
+    """
+    from .library import write_library
+
+    folder = parts_folder(library)
+    folder.mkdir(exist_ok=True)
+    done: dict[str, bytes] = {}
+    for job in jobs:
+        data = _finished(folder, job)
+        if data is not None:
+            done[job.name] = data
+            if on_clip is not None:
+                on_clip(job, True)
+    resumed = len(done)
+
+    def finish(job: PackJob, data: bytes) -> None:
+        _write_atomic(folder / f"{job.name}.jmoc", data)
+        _write_atomic(folder / f"{job.name}.key", job.key().encode())
+        done[job.name] = data
+        if on_clip is not None:
+            on_clip(job, False)
+
+    todo = [job for job in jobs if job.name not in done]
+    if todo and workers == 0 and scheduler is None:
+        for job in todo:
+            finish(job, compress_job(job))
+    elif todo:
+        from distributed import as_completed
+
+        client, cluster = _cluster(workers, scheduler)
+        try:
+            futures = {client.submit(compress_job, job, cache, pure=False, key=f"jaxmoc-pack-{i}"): job
+                       for i, job in enumerate(todo)}
+            for future in as_completed(futures):
+                finish(futures[future], future.result())
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    clips = [(job.name, Path(job.source).name, done[job.name]) for job in jobs]
+    size = write_library(library, clips, force, inputs=inputs)
+    shutil.rmtree(folder, ignore_errors=True)
+    return {"bytes": size, "clips": len(clips), "resumed": resumed, "single_bytes": sum(len(d) for _, _, d in clips)}
