@@ -437,7 +437,8 @@ def _motion_files(paths) -> list[Path]:
 
 def _pack(args) -> int:
     from .cache import cache_dir
-    from .library import clip_name
+    from .io import find_asf
+    from .library import check_clip_name, clip_name
     from .packing import PackJob, pack, parts_folder
 
     sources = _motion_files(args.inputs)
@@ -447,15 +448,25 @@ def _pack(args) -> int:
         raise JaxmocError(f"--workers must be 0 (this process) or more, got {args.workers}")
     seen = {}
     for source in sources:  # names are the files' stems: two alike would collide in the library
+        if (why := check_clip_name(clip_name(source))) is not None:
+            raise JaxmocError(f"{source}: {why}")
         name = unicodedata.normalize("NFC", clip_name(source)).casefold()
         if name in seen:
             raise JaxmocError(f"{source}: its clip name {clip_name(source)!r} is also {seen[name]}'s; "
                               "give them different names")
         seen[name] = source
+    if args.workers is not None and args.scheduler:
+        raise JaxmocError("give --workers (a local cluster) or --scheduler (an existing one), not both")
     settings, fixed = _settings(args)
     targets = (args.target_distortion, args.max_error_cm, args.max_end_joint_error_cm)
-    jobs = [PackJob(clip_name(p), str(p), None if skeleton is None else str(skeleton), settings, frozenset(fixed),
-                    args.representation, targets) for p in sources]
+
+    def skeleton_of(source: Path) -> str | None:  # every ASF named, so that the parts' keys cover it
+        if source.suffix.lower() != ".amc":
+            return None
+        return str((skeleton or find_asf(source)).resolve())
+
+    jobs = [PackJob(clip_name(p), str(p.resolve()), skeleton_of(p), settings, frozenset(fixed), args.representation,
+                    targets) for p in sources]
     import importlib.util
 
     has_dask = importlib.util.find_spec("distributed") is not None
@@ -473,7 +484,7 @@ def _pack(args) -> int:
         count["done"] += 1
         progress.update(count["done"], note=f"{job.name}{' (resumed)' if resumed else ''}")
 
-    result = pack(jobs, out, workers=workers, scheduler=args.scheduler, cache=cache_dir(), force=args.force,
+    result = pack(jobs, out, workers=workers, scheduler=args.scheduler, cache=str(Path(cache_dir()).resolve()), force=args.force,
                   inputs=(*sources, skeleton), on_clip=on_clip)
     progress.close()
     where = f"on {args.scheduler}" if args.scheduler else (f"{workers} workers" if workers else "in this process")
@@ -511,7 +522,7 @@ def _unpack(args) -> int:
 
     source = _input(args.library)
     with Library(source) as lib:
-        names = args.clip or lib.names
+        names = list(dict.fromkeys(args.clip)) if args.clip else lib.names  # each clip once
         infos = [lib.info(name) for name in names]  # every name checked before any work
         if args.frames:
             from .codec.bounded import check_frames

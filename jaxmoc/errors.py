@@ -21,6 +21,18 @@ class JaxmocError(Exception):
     def for_cli(self) -> str:
         return self.cli_message or str(self)
 
+    def __reduce__(self):
+        # rebuilt from its message and fields, whatever the subclass's constructor takes, so that
+        # an error raised on a Dask worker reaches the command line as itself (one line, no traceback)
+        return _rebuilt_error, (type(self), str(self), dict(self.__dict__))
+
+
+def _rebuilt_error(cls, message: str, fields: dict):
+    error = cls.__new__(cls)
+    Exception.__init__(error, message)
+    error.__dict__.update(fields)
+    return error
+
 
 class _FileError(JaxmocError, ValueError):
     """An error at a place in a file: ``path``, ``where`` (a line or byte offset, or None), ``reason``."""

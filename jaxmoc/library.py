@@ -36,6 +36,7 @@ import io
 import json
 import os
 import struct
+import threading
 import zlib
 from pathlib import Path
 
@@ -52,6 +53,15 @@ _FOOTER = struct.Struct("<QQ32s8s")
 #: The largest index a reader accepts (about 200 bytes a clip: a million clips).
 MAX_INDEX_BYTES = 1 << 28
 SKEL = b"SKEL"
+
+
+def check_clip_name(name) -> str | None:
+    """Why ``name`` cannot name a clip (it becomes a file name when unpacked), or None."""
+    if not isinstance(name, str) or not name or name in (".", ".."):
+        return f"clip name {name!r} is empty or a folder's"
+    if any(c in name for c in "/\\") or any(ord(c) < 32 or ord(c) == 127 for c in name):
+        return f"clip name {name!r} holds a path separator or a control character"
+    return None
 
 
 def _digest(data: bytes) -> int:
@@ -72,9 +82,12 @@ def library_bytes(clips) -> bytes:
     entries = []
     seen = set()
     for name, source, data in clips:
-        if name in seen:
+        folded = name.casefold() if isinstance(name, str) else name
+        if folded in seen:  # a case-blind disk would unpack both to one file
             raise JaxmocError(f"{source}: a second clip named {name!r}; every clip of a library needs its own name")
-        seen.add(name)
+        if (why := check_clip_name(name)) is not None:
+            raise JaxmocError(f"{source}: {why}")
+        seen.add(folded)
         sections, meta = read_sections(data, source)
         tags = list(sections)
         skeleton_text = sections[SKEL][0]
@@ -114,6 +127,8 @@ def write_library(path, clips, force: bool = False, inputs=()) -> int:
 def _rebuilt(blob: bytes, skeleton_text: bytes, at: int, where) -> bytes:
     """The ``.jmoc`` of a clip blob with its skeleton section put back in its place."""
     sections = list((tag, payload) for tag, (payload, _) in unpack(blob, where).items())
+    if not 0 <= at <= len(sections) or SKEL in dict(sections):
+        raise JmocFormatError(where, None, f"the index puts the skeleton at section {at} of {len(sections)}")
     sections.insert(at, (SKEL, skeleton_text))
     return pack(sections, container_version(blob))
 
@@ -160,6 +175,8 @@ class Library:
         else:
             self.path, self._file, self._owned = None, source, False
         self._label = str(self.path) if self.path is not None else "<library>"
+        self._fd = self._file.fileno() if self._owned and hasattr(os, "pread") else None
+        self._lock = threading.Lock()
         try:
             self._read_index()
         except BaseException:
@@ -172,14 +189,18 @@ class Library:
         raise JmocFormatError(self._label, offset, message)
 
     def _read_at(self, offset: int, length: int) -> bytes:
-        self._file.seek(offset)
-        data = self._file.read(length)
+        if self._fd is not None:  # positioned reads: no shared offset, so threads and forks may read at once
+            data = os.pread(self._fd, length, offset)
+        else:
+            with self._lock:
+                self._file.seek(offset)
+                data = self._file.read(length)
         if len(data) != length:
             self._fail(offset + len(data), f"truncated: {length} bytes expected at byte {offset}, the file ends first")
         return data
 
     def _read_index(self) -> None:
-        size = self._file.seek(0, io.SEEK_END)
+        size = os.fstat(self._fd).st_size if self._fd is not None else self._file.seek(0, io.SEEK_END)
         if size < _HEADER.size + _FOOTER.size:
             self._fail(0 if size == 0 else size, "too short for a .jmlib header and footer: truncated, or not a library")
         magic, version = _HEADER.unpack(self._read_at(0, _HEADER.size))
@@ -197,21 +218,31 @@ class Library:
         if hashlib.sha256(raw).digest() != digest:
             self._fail(offset, "the index is corrupt (checksum mismatch)")
         try:
-            index = json.loads(zlib.decompress(raw).decode("utf-8"))
-            self._skeletons = [(int(s["offset"]), int(s["length"]), int(s["crc32"])) for s in index["skeletons"]]
-            clips = [ClipInfo(str(c["name"]), str(c["source"]), str(c["format"]), str(c["representation"]),
-                              int(c["frames"]), float(c["frame_time"]), int(c["skeleton"]), int(c["offset"]),
-                              int(c["length"])) for c in index["clips"]]
-            self._extra = {str(c["name"]): (int(c["skeleton_at"]), int(c["crc32"])) for c in index["clips"]}
-        except (ValueError, KeyError, TypeError, zlib.error) as e:
-            self._fail(offset, f"the index does not parse ({type(e).__name__})")
+            inflate = zlib.decompressobj()
+            text = inflate.decompress(raw, MAX_INDEX_BYTES)
+            if inflate.unconsumed_tail or not inflate.eof:
+                raise ValueError("the index inflates past its limit or is incomplete")
+            index = json.loads(text.decode("utf-8"))
+            self._skeletons = [(_whole(s["offset"], _HEADER.size, offset), _whole(s["length"], 1, offset),
+                                _whole(s["crc32"], 0, 2**32 - 1)) for s in index["skeletons"]]
+            clips = [ClipInfo(_text(c["name"]), _text(c["source"]), _text(c["format"]), _text(c["representation"]),
+                              _whole(c["frames"], 1, 2**31), _positive(c["frame_time"]),
+                              _whole(c["skeleton"], 0, len(self._skeletons) - 1),
+                              _whole(c["offset"], _HEADER.size, offset), _whole(c["length"], 1, offset))
+                     for c in index["clips"]]
+            self._extra = {str(c["name"]): (_whole(c["skeleton_at"], 0, 64), _whole(c["crc32"], 0, 2**32 - 1))
+                           for c in index["clips"]}
+        except (ValueError, KeyError, TypeError, AttributeError, IndexError, OverflowError, RecursionError,
+                zlib.error) as e:
+            self._fail(offset, f"the index does not parse ({type(e).__name__}: {e})")
         for c in clips:
-            ranges = [(c.offset, c.length)] + ([self._skeletons[c.skeleton][:2]] if 0 <= c.skeleton < len(self._skeletons) else [])
-            if c.skeleton not in range(len(self._skeletons)) or any(
-                    not (_HEADER.size <= o and o + n <= offset) for o, n in ranges):
+            if (why := check_clip_name(c.name)) is not None:
+                self._fail(offset, f"the index's {why}")
+            ranges = [(c.offset, c.length), self._skeletons[c.skeleton][:2]]
+            if any(o + n > offset for o, n in ranges):
                 self._fail(offset, f"the index places clip {c.name!r} outside the library's blobs")
         self._clips = {c.name: c for c in clips}
-        if len(self._clips) != len(clips):
+        if len({name.casefold() for name in self._clips}) != len(clips):
             self._fail(offset, "the index names a clip twice")
 
     def _blob(self, offset: int, length: int, checksum: int, what: str) -> bytes:
@@ -250,7 +281,10 @@ class Library:
         blob = self._blob(c.offset, c.length, sha, f"clip {name!r}")
         skeleton = self._blob(*self._skeletons[c.skeleton], f"the skeleton of clip {name!r}")
         where = f"{self._label} (clip {name!r})"
-        return _rebuilt(blob, unpack(skeleton, where)[SKEL][0], at, where)
+        skeleton_sections = unpack(skeleton, where)
+        if SKEL not in skeleton_sections:
+            self._fail(self._skeletons[c.skeleton][0], f"the skeleton of clip {name!r} holds no skeleton section")
+        return _rebuilt(blob, skeleton_sections[SKEL][0], at, where)
 
     def decode(self, name: str, frames: tuple[int, int] | None = None):
         """The clip decoded (:class:`~jaxmoc.codec.Decoded`), or frames ``a .. b-1`` of it."""
@@ -264,13 +298,32 @@ class Library:
     def close(self) -> None:
         if self._owned and self._file is not None:
             self._file.close()
-        self._file = None
+        self._file = self._fd = None
 
     def __enter__(self) -> "Library":
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _whole(value, low: int, high: int) -> int:
+    """An index integer: a JSON integer (not a bool, a float or a string) in ``[low, high]``."""
+    if type(value) is not int or not low <= value <= high:
+        raise ValueError(f"{value!r} is not a whole number in {low}..{high}")
+    return value
+
+
+def _positive(value) -> float:
+    if type(value) not in (int, float) or not (value > 0 and value < float("inf")):
+        raise ValueError(f"{value!r} is not a positive number")
+    return float(value)
+
+
+def _text(value) -> str:
+    if not isinstance(value, str):
+        raise ValueError(f"{value!r} is not text")
+    return value
 
 
 def clip_name(path) -> str:

@@ -3,8 +3,9 @@ ones kept beside the library so that an interrupted pack resumes, then one ``.jm
 
 A clip is a :class:`PackJob` (a source file and what to compress it to), done by
 :func:`compress_job` wherever it runs. Finished clips are written as parts in ``LIB.jmlib.parts/``
-(``NAME.jmoc`` and ``NAME.key``, atomically); a part is reused when its key matches: the job,
-the SHA-256 of the source (and skeleton) file, and the digest of jaxmoc's own code. The library
+(``NAME.jmoc``, then ``NAME.key`` with its key and the part's SHA-256, atomically); a part is
+reused when its key matches and its bytes are the ones vouched for. The key: the job, the SHA-256
+of the source and skeleton files, the digest of jaxmoc's own code and the JAX and NumPy versions. The library
 is built from the parts in the jobs' order, so its bytes do not depend on how many workers made
 them or in what order they finished; the parts folder is removed once it is written.
 
@@ -20,6 +21,7 @@ import hashlib
 import json
 import os
 import shutil
+import uuid
 from pathlib import Path
 from typing import Callable
 
@@ -48,13 +50,17 @@ class PackJob:
 
     def key(self) -> str:
         """What the part of this job depends on, as text: a different key means redo it."""
+        import jax
+        import numpy
+
         from .cache import source_digest
 
         files = [hashlib.sha256(Path(p).read_bytes()).hexdigest() for p in (self.source, self.skeleton) if p]
         # every field spelled out in a fixed order (a set's repr follows the process's hash seed)
         return json.dumps({"name": self.name, "settings": repr(self.settings), "fixed": sorted(self.fixed),
                            "representation": self.representation, "targets": list(self.targets),
-                           "files": files, "code": source_digest()})
+                           "files": files, "code": source_digest(), "jax": jax.__version__,
+                           "numpy": numpy.__version__})
 
 
 def compress_job(job: PackJob, cache: str | None = None) -> bytes:
@@ -85,15 +91,24 @@ def _write_atomic(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
-def _finished(folder: Path, job: PackJob) -> bytes | None:
-    """The part of ``job`` if one is there and its key matches."""
-    data, key = folder / f"{job.name}.jmoc", folder / f"{job.name}.key"
+def _finished(folder: Path, job: PackJob, key: str) -> bytes | None:
+    """The part of ``job`` if one is there, its key is ``key`` and its bytes are the ones the key
+    file vouches for (a part half-replaced by a crash is not)."""
     try:
-        if key.read_text() == job.key():
-            return data.read_bytes()
-    except OSError:
-        pass
-    return None
+        saved = json.loads((folder / f"{job.name}.key").read_text())
+        data = (folder / f"{job.name}.jmoc").read_bytes()
+    except (OSError, ValueError):
+        return None
+    if not isinstance(saved, dict) or saved.get("key") != key or saved.get("sha256") != hashlib.sha256(data).hexdigest():
+        return None
+    return data
+
+
+def _save_part(folder: Path, job: PackJob, key: str, data: bytes) -> None:
+    folder.mkdir(exist_ok=True)
+    (folder / f"{job.name}.key").unlink(missing_ok=True)  # no old key over the new bytes, whatever stops us
+    _write_atomic(folder / f"{job.name}.jmoc", data)
+    _write_atomic(folder / f"{job.name}.key", json.dumps({"key": key, "sha256": hashlib.sha256(data).hexdigest()}).encode())
 
 
 def _cluster(workers: int | None, scheduler: str | None):
@@ -107,11 +122,25 @@ def _cluster(workers: int | None, scheduler: str | None):
     if scheduler is not None:
         try:
             return Client(scheduler, timeout=10), None
-        except (OSError, TimeoutError) as e:
+        except (OSError, TimeoutError, ValueError) as e:
             raise JaxmocError(f"cannot reach the Dask scheduler at {scheduler}: {e}") from None
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                            silence_logs=logging.ERROR)
-    return Client(cluster), cluster
+    try:
+        return Client(cluster), cluster
+    except BaseException:
+        cluster.close()
+        raise
+
+
+def _result(future, job: PackJob) -> bytes:
+    """A worker's result; its failure as one line naming the clip's file (a jaxmoc error is itself)."""
+    try:
+        return future.result()
+    except JaxmocError:
+        raise
+    except Exception as e:
+        raise JaxmocError(f"{job.source}: {type(e).__name__}: {e}") from None
 
 
 def pack(jobs: list[PackJob], library, *, workers: int = 0, scheduler: str | None = None, cache: str | None = None,
@@ -119,17 +148,18 @@ def pack(jobs: list[PackJob], library, *, workers: int = 0, scheduler: str | Non
     """Compress every job and write the library; returns ``{"bytes", "clips", "resumed", "single_bytes"}``.
 
     ``workers`` 0 compresses in this process; more, on a local Dask cluster of that many worker
-    processes; ``scheduler`` (``tcp://HOST:PORT``), on that cluster. Finished clips are kept in
-    :func:`parts_folder` until the library is written, so a pack that stops resumes without redoing
-    them. ``on_clip(job, resumed)`` is called as each clip is done.
+    processes; ``scheduler`` (``tcp://HOST:PORT``), on that cluster (paths must be valid where its
+    workers run: the jobs carry absolute ones). Finished clips are kept in :func:`parts_folder`
+    until the library is written, so a pack that stops resumes without redoing them.
+    ``on_clip(job, resumed)`` is called as each clip is done.
     """
     from .library import write_library
 
     folder = parts_folder(library)
-    folder.mkdir(exist_ok=True)
+    keys = {job.name: job.key() for job in jobs}  # read once, before any work: what the parts will be checked on
     done: dict[str, bytes] = {}
     for job in jobs:
-        data = _finished(folder, job)
+        data = _finished(folder, job, keys[job.name])
         if data is not None:
             done[job.name] = data
             if on_clip is not None:
@@ -137,8 +167,7 @@ def pack(jobs: list[PackJob], library, *, workers: int = 0, scheduler: str | Non
     resumed = len(done)
 
     def finish(job: PackJob, data: bytes) -> None:
-        _write_atomic(folder / f"{job.name}.jmoc", data)
-        _write_atomic(folder / f"{job.name}.key", job.key().encode())
+        _save_part(folder, job, keys[job.name], data)
         done[job.name] = data
         if on_clip is not None:
             on_clip(job, False)
@@ -152,14 +181,17 @@ def pack(jobs: list[PackJob], library, *, workers: int = 0, scheduler: str | Non
 
         client, cluster = _cluster(workers, scheduler)
         try:
-            futures = {client.submit(compress_job, job, cache, pure=False, key=f"jaxmoc-pack-{i}"): job
+            run = uuid.uuid4().hex  # task keys of their own: another pack on the same scheduler never shares them
+            futures = {client.submit(compress_job, job, cache, pure=False, key=f"jaxmoc-pack-{run}-{i}"): job
                        for i, job in enumerate(todo)}
             for future in as_completed(futures):
-                finish(futures[future], future.result())
+                finish(futures[future], _result(future, futures[future]))
         finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+            try:
+                client.close()
+            finally:
+                if cluster is not None:
+                    cluster.close()
     clips = [(job.name, Path(job.source).name, done[job.name]) for job in jobs]
     size = write_library(library, clips, force, inputs=inputs)
     shutil.rmtree(folder, ignore_errors=True)

@@ -572,6 +572,16 @@ def c_pack_on_workers_without_dask(tmp, data, mp):
     return ["pack", _walk(tmp), "-o", tmp / "lib.jmlib", "--workers", "2"], "pip install 'jaxmoc[library]'"
 
 
+def c_pack_amc_without_its_asf(tmp, data, mp):
+    amc = tmp / "09_06_run.amc"
+    shutil.copyfile(RUN_AMC, amc)  # no ASF beside it, none given
+    return ["pack", amc, "-o", tmp / "lib.jmlib"], (str(amc), "--skeleton SUBJECT.asf")
+
+
+def c_pack_workers_and_scheduler(tmp, data, mp):
+    return ["pack", _walk(tmp), "-o", tmp / "lib.jmlib", "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "not both"
+
+
 def c_pack_negative_workers(tmp, data, mp):
     return ["pack", _walk(tmp), "-o", tmp / "lib.jmlib", "--workers", "-1"], "--workers must be 0"
 

@@ -260,3 +260,56 @@ def test_a_part_key_is_the_same_in_every_process(small):
     keys = {subprocess.run([sys.executable, "-c", code, str(root / "clips" / "07_02.amc")], capture_output=True, text=True,
                            env=dict(os.environ, PYTHONHASHSEED=str(seed)), check=True).stdout for seed in (1, 2, 3)}
     assert len(keys) == 1
+
+
+def with_index(data: bytes, change) -> bytes:
+    """The library with its index changed by ``change(index)`` and a footer that vouches for it."""
+    import hashlib
+    import zlib
+
+    from jaxmoc.library import _FOOTER, FOOTER_MAGIC
+
+    offset, length, _, _ = _FOOTER.unpack(data[-_FOOTER.size:])
+    index = json.loads(zlib.decompress(data[offset:offset + length]))
+    change(index)
+    raw = zlib.compress(json.dumps(index).encode())
+    return data[:offset] + raw + _FOOTER.pack(offset, len(raw), hashlib.sha256(raw).digest(), FOOTER_MAGIC)
+
+
+def set_first(field, value):
+    def change(index):
+        index["clips"][0][field] = value
+    return change
+
+
+@pytest.mark.parametrize("change,message", [
+    (set_first("name", "../escaped"), "path separator"),
+    (set_first("name", ".."), "empty or a folder's"),
+    (set_first("length", -5), "is not a whole number"),
+    (set_first("offset", 10**30), "is not a whole number"),
+    (set_first("frames", "12"), "is not a whole number"),
+    (set_first("frame_time", 0), "is not a positive number"),
+    (set_first("skeleton", 99), "is not a whole number"),
+    (lambda index: index["clips"].append(dict(index["clips"][0])), "names a clip twice"),
+    (lambda index: index.update(clips="nothing"), "does not parse"),
+])
+def test_a_crafted_index_is_refused_before_any_clip_is_read(packed, change, message):
+    with pytest.raises(JmocFormatError, match=message):
+        Library(io.BytesIO(with_index(packed.read_bytes(), change)))
+
+
+def test_a_crafted_skeleton_position_is_refused_on_read(packed):
+    lib = Library(io.BytesIO(with_index(packed.read_bytes(), set_first("skeleton_at", 9))))
+    with pytest.raises(JmocFormatError, match="puts the skeleton at section 9"):
+        lib.jmoc(lib.names[0])
+
+
+def test_errors_cross_process_boundaries_as_themselves():
+    import pickle
+
+    from jaxmoc.errors import MotionFormatError
+
+    error = MotionFormatError("walk.bvh", 12, "CHANNELS says 3 but lists 2", cli="the CLI's words")
+    again = pickle.loads(pickle.dumps(error))
+    assert type(again) is MotionFormatError and str(again) == str(error) == "walk.bvh:12: CHANNELS says 3 but lists 2"
+    assert again.for_cli() == error.for_cli() and again.path == "walk.bvh"

@@ -20,7 +20,7 @@ from .bvh import as_bvh_layout, format_bvh, read_bvh
 from ..errors import JaxmocError, MotionFormatError
 from ..skeleton import Motion, Skeleton
 
-__all__ = ["load", "save", "atomic_write", "check_input", "check_output", "sample_path", "SAMPLES"]
+__all__ = ["load", "save", "atomic_write", "check_input", "check_output", "sample_path", "find_asf", "SAMPLES"]
 
 _DATA = Path(__file__).parent.parent / "data"
 #: The clips bundled with the package (see ``jaxmoc/data/ATTRIBUTION.md``).
@@ -199,7 +199,7 @@ def load(
         return read_bvh(path, cm_per_unit)
     if suffix == ".amc":
         if skeleton is None:
-            skeleton = _find_asf(path)
+            skeleton = find_asf(path)
         if not isinstance(skeleton, Skeleton):
             skeleton = read_asf(check_input(skeleton), cm_per_unit)
         return read_amc(path, skeleton, frame_time or DEFAULT_AMC_FRAME_TIME)
@@ -209,7 +209,9 @@ def load(
     raise JaxmocError(f"{path}: unknown motion format {suffix!r}; expected .bvh or .amc (with its .asf)")
 
 
-def _find_asf(amc: Path) -> Path:
+def find_asf(amc: Path) -> Path:
+    """The ASF an AMC file uses when none is given: one beside it whose name begins the AMC's
+    (``07.asf`` for ``07_05.amc``), or of the same subject number."""
     candidates = sorted((p for p in amc.parent.glob("*.asf") if p.is_file()), key=lambda p: -len(p.stem))
     for c in candidates:
         if amc.stem.startswith(c.stem) or amc.stem.split("_")[0] == c.stem.split("_")[0]:
