@@ -63,6 +63,22 @@ def main() -> None:
             g["library_bytes"] += info.length
             g["single_bytes"] += len(lib.jmoc(name))
         skeleton_bytes = sum(length for _, length, _ in lib._skeletons)
+        # the shortest clips' ratios: alone, and in the library (its bytes, plus its share of the
+        # skeleton it uses and of the index)
+        from jaxmoc.metrics import compression_ratio
+
+        users = defaultdict(int)
+        for name in lib.names:
+            users[lib.info(name).skeleton] += 1
+        index_share = (lib_path.stat().st_size - sum(lib.info(n).length for n in lib.names) - skeleton_bytes) / len(lib)
+        short = []
+        for name in sorted(lib.names, key=lambda n: lib.info(n).frames)[:5]:
+            info = lib.info(name)
+            motion_channels = jaxmoc.codec.decode(lib.jmoc(name)).motion.skeleton.num_channels
+            share = info.length + lib._skeletons[info.skeleton][1] / users[info.skeleton] + index_share
+            short.append({"clip": name, "frames": info.frames, "single_bytes": len(lib.jmoc(name)),
+                          "library_bytes": round(share), "single_ratio": compression_ratio(info.frames, motion_channels, len(lib.jmoc(name))),
+                          "library_ratio": compression_ratio(info.frames, motion_channels, share)})
         total = lib_path.stat().st_size
         single = sum(g["single_bytes"] for g in groups.values())
         # one clip's 120-frame window: from the library, and from its own file (after compile)
@@ -77,7 +93,7 @@ def main() -> None:
             from_file = time.perf_counter() - t
         result = {"clips": len(lib), "library_bytes": total, "single_bytes": single, "skeleton_blob_bytes": skeleton_bytes,
                   "skeletons": len(lib._skeletons), "pack_s": pack_s, "pack_s_by_workers": walls,
-                  "identical_across_workers": identical, "families": groups,
+                  "identical_across_workers": identical, "families": groups, "short_clips": short,
                   "window": {"clip": name, "frames": [200, 320], "from_library_s": from_library, "from_file_s": from_file}}
         lib.close()
     (RESULTS / "library.json").write_text(json.dumps(result, indent=1) + "\n")
@@ -91,6 +107,12 @@ def main() -> None:
     for name, g in sorted(groups.items()):
         lines.append(f"| {name} | {g['clips']} | {g['frames']} | {g['library_bytes']:,} | {g['single_bytes']:,} | "
                      f"{100 * (g['library_bytes'] / g['single_bytes'] - 1):+.1f} % |")
+    lines += ["", "The shortest clips, alone and in the library (their bytes there: the clip's own, its share of "
+              "the skeleton it uses and of the index):", "",
+              "| clip | frames | single file bytes | ratio | in the library bytes | ratio |", "|---|---|---|---|---|---|"]
+    for r in short:
+        lines.append(f"| {r['clip']} | {r['frames']} | {r['single_bytes']} | {r['single_ratio']:.1f} | "
+                     f"{r['library_bytes']} | {r['library_ratio']:.1f} |")
     per_clip = {w: walls[w] / result["clips"] for w in walls}
     lines += ["", "| workers | wall s | clips per minute | s per clip |", "|---|---|---|---|"]
     for w, wall in walls.items():
