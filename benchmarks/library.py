@@ -65,6 +65,8 @@ def main() -> None:
         skeleton_bytes = sum(length for _, length, _ in lib._skeletons)
         # the shortest clips' ratios: alone, and in the library (its bytes, plus its share of the
         # skeleton it uses and of the index)
+        from jaxmoc.codec import read_sections
+        from jaxmoc.codec.header import read_skeleton
         from jaxmoc.metrics import compression_ratio
 
         users = defaultdict(int)
@@ -74,11 +76,13 @@ def main() -> None:
         short = []
         for name in sorted(lib.names, key=lambda n: lib.info(n).frames)[:5]:
             info = lib.info(name)
-            motion_channels = jaxmoc.codec.decode(lib.jmoc(name)).motion.skeleton.num_channels
+            data = lib.jmoc(name)
+            sections, meta = read_sections(data)
+            channels = read_skeleton(sections, meta, None).num_channels
             share = info.length + lib._skeletons[info.skeleton][1] / users[info.skeleton] + index_share
-            short.append({"clip": name, "frames": info.frames, "single_bytes": len(lib.jmoc(name)),
-                          "library_bytes": round(share), "single_ratio": compression_ratio(info.frames, motion_channels, len(lib.jmoc(name))),
-                          "library_ratio": compression_ratio(info.frames, motion_channels, share)})
+            short.append({"clip": name, "frames": info.frames, "single_bytes": len(data), "library_bytes": round(share),
+                          "single_ratio": compression_ratio(info.frames, channels, len(data)),
+                          "library_ratio": compression_ratio(info.frames, channels, share)})
         total = lib_path.stat().st_size
         single = sum(g["single_bytes"] for g in groups.values())
         # one clip's 120-frame window: from the library, and from its own file (after compile)

@@ -89,7 +89,7 @@ def rate(clips: list[dict], previous: list[dict]) -> list[dict]:
         last = before_rows.get(entry["name"], {})
         rows.append({"clip": entry["name"], "frames": motion.num_frames, "first_s": first, "after_compile_s": after,
                      "s_per_1000_frames": 1000 * after / motion.num_frames, "trials": len(chosen.trials),
-                     "decodes": sum(bool(t.get("decoded", True)) for t in chosen.trials),
+                     "decodes": sum(t["decoded"] for t in chosen.trials),
                      "previous": {k: last[k] for k in ("trials", "decodes", "bytes", "after_compile_s") if k in last},
                      "bytes": len(chosen.encoded.data), "table1_bytes": before,
                      "size_change": len(chosen.encoded.data) / before - 1, "distortion": chosen.distortion,

@@ -30,7 +30,7 @@ import numpy as np
 
 from .errors import JmocFormatError
 
-__all__ = ["MAGIC", "VERSION", "VERSIONS", "pack", "unpack", "container_version", "encode_varints",
+__all__ = ["MAGIC", "VERSION", "VERSIONS", "pack", "assemble", "stored_sections", "unpack", "container_version", "encode_varints",
            "decode_varints", "MAX_SECTION_BYTES"]
 
 MAGIC = b"JMOC"
@@ -77,16 +77,35 @@ def _compressed_form(payload: bytes) -> tuple[int, bytes]:
 
 def pack(sections: list[tuple[bytes, bytes]], version: int = 1) -> bytes:
     """Container bytes of ``[(tag, payload), ...]``; each payload stored in its smallest form."""
-    if version not in VERSIONS:
-        raise ValueError(f"version must be one of {VERSIONS}")
-    out = bytearray(MAGIC + struct.pack("<HH", version, len(sections)))
+    records = []
     for tag, payload in sections:
         if len(tag) != 4:
             raise ValueError("section tags are 4 bytes")
-        method, stored = _smallest_form(bytes(payload))
-        out += _SECTION_HEADER.pack(tag, method, len(stored), len(payload)) + stored
+        records.append((tag, *_smallest_form(bytes(payload)), len(payload)))
+    return assemble(records, version)
+
+
+def assemble(records: list[tuple[bytes, int, bytes, int]], version: int = 1) -> bytes:
+    """Container bytes of section records ``[(tag, method, stored bytes, raw length), ...]`` as
+    they are (no compression: :func:`stored_sections` of a container gives them back)."""
+    if version not in VERSIONS:
+        raise ValueError(f"version must be one of {VERSIONS}")
+    out = bytearray(MAGIC + struct.pack("<HH", version, len(records)))
+    for tag, method, stored, raw_len in records:
+        out += _SECTION_HEADER.pack(tag, method, len(stored), raw_len) + stored
     out += struct.pack("<I", zlib.crc32(bytes(out)))
     return bytes(out)
+
+
+def stored_sections(data: bytes, path=None) -> list[tuple[bytes, int, bytes, int]]:
+    """The section records of a container, in order, as stored (validated by :func:`unpack`):
+    what :func:`assemble` puts back together byte for byte."""
+    sections = unpack(data, path)
+    records = []
+    for tag, (payload, start) in sections.items():
+        _, method, stored_len, raw_len = _SECTION_HEADER.unpack_from(data, start - _SECTION_HEADER.size)
+        records.append((tag, method, bytes(data[start:start + stored_len]), raw_len))
+    return records
 
 
 _FIXED_HEADER = 8  # magic, version, section count

@@ -21,7 +21,6 @@ import collections
 import functools
 import hashlib
 import os
-import tempfile
 import threading
 from pathlib import Path
 from typing import Callable
@@ -212,15 +211,11 @@ def _save(key: str, program) -> None:
         payload = bytes(program.serialize())
     except ImportError:  # jax.export serializes with flatbuffers (a dependency): without it, trace each time
         return
+    from .errors import JaxmocError
+    from .io import atomic_write
+
     try:
         _store.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=_store, prefix=f".{key}.", suffix=".part")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(MAGIC + hashlib.sha256(payload).digest() + payload)
-            os.replace(tmp, _path(key))
-        except BaseException:
-            os.unlink(tmp)
-            raise
-    except OSError:
+        atomic_write(_path(key), MAGIC + hashlib.sha256(payload).digest() + payload, force=True)
+    except (OSError, JaxmocError):
         pass

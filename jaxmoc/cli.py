@@ -183,16 +183,21 @@ def _jobs(args, verb: str, suffix_of) -> list[tuple[Path, Path]]:
         return [(source, _output(args.paths[1], args.force, (source, skeleton), verb))]
     sources = [_input(p) for p in args.paths]
     folder = Path(args.output_dir)
-    outputs, seen = [], {}
-    for source in sources:
-        out = folder / (source.stem + suffix_of(source))
-        name = unicodedata.normalize("NFC", os.path.normcase(out.stem)).casefold()  # as a case-blind disk sees it
-        if name in seen:
-            raise JaxmocError(f"{source}: its output {out} would also be {seen[name]}'s; give them different names")
-        seen[name] = source
-        outputs.append(out)
+    outputs = [folder / (source.stem + suffix_of(source)) for source in sources]
+    _refuse_clashes(sources, [out.stem for out in outputs], [f"its output {out} would also be" for out in outputs])
     _check_folder(folder, outputs, args.force, (*sources, skeleton), verb)
     return list(zip(sources, outputs))
+
+
+def _refuse_clashes(sources, names, clash_texts) -> None:
+    """Refuse two ``sources`` whose ``names`` are one as a case-blind disk sees them (NFC, case
+    folded); ``clash_texts[i]`` words the clash for source ``i`` ("its output X would also be")."""
+    seen = {}
+    for source, name, text in zip(sources, names, clash_texts):
+        key = unicodedata.normalize("NFC", os.path.normcase(name)).casefold()
+        if key in seen:
+            raise JaxmocError(f"{source}: {text} {seen[key]}'s; give them different names")
+        seen[key] = source
 
 
 def _each(args, jobs, work) -> int:
@@ -281,10 +286,10 @@ _TABLE = [("file", "{}"), ("frames", "{}"), ("representation", "{}"), ("geodesic
           ("end_joint_max_error_cm", "{:.2f}"), ("decode_ms_per_frame", "{:.3f}"), ("compile_s", "{:.1f}")]
 
 
-def _print_table(rows):
-    heads = [h for h, _ in _TABLE]
-    cells = [[fmt.format(r[h]) if r.get(h) is not None else "-" for h, fmt in _TABLE] for r in rows]
-    widths = [max(len(h), *(len(c[i]) for c in cells)) for i, h in enumerate(heads)]
+def _print_table(rows, columns=_TABLE):
+    heads = [h for h, _ in columns]
+    cells = [[fmt.format(r[h]) if r.get(h) is not None else "-" for h, fmt in columns] for r in rows]
+    widths = [max([len(h)] + [len(c[i]) for c in cells]) for i, h in enumerate(heads)]
     print("  ".join(h.ljust(w) for h, w in zip(heads, widths)))
     for c in cells:
         print("  ".join(x.ljust(w) for x, w in zip(c, widths)))
@@ -415,7 +420,7 @@ def _view(args) -> int:
     page.save(out, args.force, inputs=inputs)
     shown = f"frames {frames[0]}..{frames[1] - 1}" if frames else "all frames"
     against = f" against {compare}" if compare else ""
-    print(f"{source}{against} -> {out}: {len(page.encode('utf-8'))} bytes, {shown}; open it in a browser (works offline)")
+    print(f"{source}{against} -> {out}: {out.stat().st_size} bytes, {shown}; open it in a browser (works offline)")
     return 0
 
 
@@ -439,22 +444,18 @@ def _pack(args) -> int:
     from .cache import cache_dir
     from .io import find_asf
     from .library import check_clip_name, clip_name
-    from .packing import PackJob, pack, parts_folder
+    from .packing import PackJob, pack, parts_folder, require_dask
 
     sources = _motion_files(args.inputs)
     skeleton = _input(args.skeleton) if args.skeleton else None
     out = _output(args.output, args.force, (*sources, skeleton), "pack")
     if args.workers is not None and args.workers < 0:
         raise JaxmocError(f"--workers must be 0 (this process) or more, got {args.workers}")
-    seen = {}
-    for source in sources:  # names are the files' stems: two alike would collide in the library
-        if (why := check_clip_name(clip_name(source))) is not None:
+    names = [clip_name(source) for source in sources]  # the files' stems: two alike would collide in the library
+    for source, name in zip(sources, names):
+        if (why := check_clip_name(name)) is not None:
             raise JaxmocError(f"{source}: {why}")
-        name = unicodedata.normalize("NFC", clip_name(source)).casefold()
-        if name in seen:
-            raise JaxmocError(f"{source}: its clip name {clip_name(source)!r} is also {seen[name]}'s; "
-                              "give them different names")
-        seen[name] = source
+    _refuse_clashes(sources, names, [f"its clip name {name!r} is also" for name in names])
     if args.workers is not None and args.scheduler:
         raise JaxmocError("give --workers (a local cluster) or --scheduler (an existing one), not both")
     settings, fixed = _settings(args)
@@ -469,20 +470,15 @@ def _pack(args) -> int:
                     targets) for p in sources]
     import importlib.util
 
-    has_dask = importlib.util.find_spec("distributed") is not None
     workers = args.workers
     if workers is None:  # by default, a worker process per core where Dask is installed
-        workers = 0 if args.scheduler or not has_dask else (os.cpu_count() or 1)
-    if (workers or args.scheduler) and not has_dask:
-        from .packing import DASK_EXTRA
-
-        raise JaxmocError(f"packing on Dask workers needs Dask: {DASK_EXTRA} (or pack in this process: --workers 0)")
+        workers = 0 if args.scheduler or importlib.util.find_spec("distributed") is None else (os.cpu_count() or 1)
+    if workers or args.scheduler:
+        require_dask()
     progress = _progress_bar(args, "pack", len(jobs))
-    count = {"done": 0}
 
-    def on_clip(job, resumed):
-        count["done"] += 1
-        progress.update(count["done"], note=f"{job.name}{' (resumed)' if resumed else ''}")
+    def on_clip(job, resumed):  # one more clip done
+        progress.update(note=f"{job.name}{' (resumed)' if resumed else ''}")
 
     result = pack(jobs, out, workers=workers, scheduler=args.scheduler, cache=str(Path(cache_dir()).resolve()), force=args.force,
                   inputs=(*sources, skeleton), on_clip=on_clip)
@@ -507,12 +503,8 @@ def _ls(args) -> int:
         for row in rows:
             print(json.dumps(row))
         return 0
-    heads = ["name", "frames", "frame_rate", "representation", "skeleton", "bytes", "source"]
-    cells = [[f"{r[h]:.4g}" if h == "frame_rate" else str(r[h]) for h in heads] for r in rows]
-    widths = [max(len(h), *(len(c[i]) for c in cells)) if cells else len(h) for i, h in enumerate(heads)]
-    print("  ".join(h.ljust(w) for h, w in zip(heads, widths)))
-    for c in cells:
-        print("  ".join(x.ljust(w) for x, w in zip(c, widths)))
+    _print_table(rows, [("name", "{}"), ("frames", "{}"), ("frame_rate", "{:.4g}"), ("representation", "{}"),
+                        ("skeleton", "{}"), ("bytes", "{}"), ("source", "{}")])
     return 0
 
 

@@ -26,7 +26,7 @@ import numpy as np
 from .codec import Stored, encode, read, reconstruct, settings_of
 from .pga import PoseModel
 from .errors import JaxmocError
-from .metrics import contact_frames, lowest_points
+from .metrics import contact_frames, contact_runs, lowest_points
 from .skeleton import Motion
 
 __all__ = ["load", "blend_weights", "move_end_joint", "offset_root", "pin_feet", "feet", "apply", "to_jmoc"]
@@ -108,8 +108,7 @@ def pin_feet(stored: Stored, up_axis: int = 1, blend: int = 4) -> Stored:
     h = stored.skeleton.height()
     for e in feet(stored, up_axis):
         contact = contact_frames(targets[:, e : e + 1], up_axis, h, stored.frame_time)[:, 0]
-        runs = np.flatnonzero(np.diff(np.concatenate([[0], contact.astype(np.int8), [0]])))
-        for start, stop in zip(runs[::2], runs[1::2]):
+        for start, stop in contact_runs(contact):
             if stop - start < 2:
                 continue
             pinned = targets[start:stop, e].mean(axis=0)

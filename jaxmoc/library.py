@@ -40,7 +40,7 @@ import threading
 import zlib
 from pathlib import Path
 
-from .bitstream import container_version, pack, unpack
+from .bitstream import assemble, container_version, stored_sections
 from .errors import JaxmocError, JmocFormatError
 
 __all__ = ["Library", "write_library", "library_bytes", "LIBRARY_VERSION", "MAGIC", "FOOTER_MAGIC"]
@@ -78,31 +78,30 @@ def library_bytes(clips) -> bytes:
 
     out = bytearray(_HEADER.pack(MAGIC, LIBRARY_VERSION))
     skeletons: list[dict] = []
-    by_text: dict[bytes, int] = {}
+    by_record: dict[tuple, int] = {}  # a skeleton section as stored -> its index
     entries = []
     seen = set()
     for name, source, data in clips:
-        folded = name.casefold() if isinstance(name, str) else name
-        if folded in seen:  # a case-blind disk would unpack both to one file
-            raise JaxmocError(f"{source}: a second clip named {name!r}; every clip of a library needs its own name")
         if (why := check_clip_name(name)) is not None:
             raise JaxmocError(f"{source}: {why}")
-        seen.add(folded)
-        sections, meta = read_sections(data, source)
-        tags = list(sections)
-        skeleton_text = sections[SKEL][0]
-        if skeleton_text not in by_text:
-            blob = pack([(SKEL, skeleton_text)], 1)
-            by_text[skeleton_text] = len(skeletons)
+        if name.casefold() in seen:  # a case-blind disk would unpack both to one file
+            raise JaxmocError(f"{source}: a second clip named {name!r}; every clip of a library needs its own name")
+        seen.add(name.casefold())
+        _, meta = read_sections(data, source)
+        records = stored_sections(data, source)  # sections as stored: copied, never recompressed
+        tags = [record[0] for record in records]
+        skeleton = records[tags.index(SKEL)]
+        if skeleton not in by_record:
+            blob = assemble([skeleton], 1)
+            by_record[skeleton] = len(skeletons)
             skeletons.append({"offset": len(out), "length": len(blob), "crc32": _digest(blob)})
             out += blob
-        version = container_version(data)
-        blob = pack([(tag, sections[tag][0]) for tag in tags if tag != SKEL], version)
+        blob = assemble([r for r in records if r[0] != SKEL], container_version(data))
         entry = {"name": name, "source": source, "format": meta["format"], "representation": meta["representation"],
                  "frames": int(meta["frames"]), "frame_time": float(meta["frame_time"]),
-                 "skeleton": by_text[skeleton_text], "skeleton_at": tags.index(SKEL),
+                 "skeleton": by_record[skeleton], "skeleton_at": tags.index(SKEL),
                  "offset": len(out), "length": len(blob), "crc32": _digest(blob)}
-        if _rebuilt(blob, skeleton_text, entry["skeleton_at"], source) != bytes(data):
+        if _rebuilt(blob, assemble([skeleton], 1), entry["skeleton_at"], source) != bytes(data):
             raise JaxmocError(f"{source}: its .jmoc does not rebuild byte for byte from a library; "
                               "re-compress it with this version of jaxmoc")
         entries.append(entry)
@@ -124,13 +123,17 @@ def write_library(path, clips, force: bool = False, inputs=()) -> int:
     return len(data)
 
 
-def _rebuilt(blob: bytes, skeleton_text: bytes, at: int, where) -> bytes:
-    """The ``.jmoc`` of a clip blob with its skeleton section put back in its place."""
-    sections = list((tag, payload) for tag, (payload, _) in unpack(blob, where).items())
-    if not 0 <= at <= len(sections) or SKEL in dict(sections):
-        raise JmocFormatError(where, None, f"the index puts the skeleton at section {at} of {len(sections)}")
-    sections.insert(at, (SKEL, skeleton_text))
-    return pack(sections, container_version(blob))
+def _rebuilt(blob: bytes, skeleton_blob: bytes, at: int, where) -> bytes:
+    """The ``.jmoc`` of a clip blob with the skeleton blob's section put back in its place (the
+    stored bytes copied: nothing is recompressed)."""
+    records = stored_sections(blob, where)
+    skeleton = [r for r in stored_sections(skeleton_blob, where) if r[0] == SKEL]
+    if not skeleton:
+        raise JmocFormatError(where, None, "its skeleton blob holds no skeleton section")
+    if not 0 <= at <= len(records) or any(r[0] == SKEL for r in records):
+        raise JmocFormatError(where, None, f"the index puts the skeleton at section {at} of {len(records)}")
+    records.insert(at, skeleton[0])
+    return assemble(records, container_version(blob))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -147,6 +150,8 @@ class ClipInfo:
     skeleton: int
     offset: int
     length: int
+    skeleton_at: int = dataclasses.field(default=0, repr=False)  # the SKEL section's place among the clip's
+    crc32: int = dataclasses.field(default=0, repr=False)
 
     @property
     def frame_rate(self) -> float:
@@ -228,10 +233,9 @@ class Library:
             clips = [ClipInfo(_text(c["name"]), _text(c["source"]), _text(c["format"]), _text(c["representation"]),
                               _whole(c["frames"], 1, 2**31), _positive(c["frame_time"]),
                               _whole(c["skeleton"], 0, len(self._skeletons) - 1),
-                              _whole(c["offset"], _HEADER.size, offset), _whole(c["length"], 1, offset))
+                              _whole(c["offset"], _HEADER.size, offset), _whole(c["length"], 1, offset),
+                              _whole(c["skeleton_at"], 0, 64), _whole(c["crc32"], 0, 2**32 - 1))
                      for c in index["clips"]]
-            self._extra = {str(c["name"]): (_whole(c["skeleton_at"], 0, 64), _whole(c["crc32"], 0, 2**32 - 1))
-                           for c in index["clips"]}
         except (ValueError, KeyError, TypeError, AttributeError, IndexError, OverflowError, RecursionError,
                 zlib.error) as e:
             self._fail(offset, f"the index does not parse ({type(e).__name__}: {e})")
@@ -277,14 +281,9 @@ class Library:
     def jmoc(self, name: str) -> bytes:
         """The clip's ``.jmoc`` bytes, as its single-file compression wrote them."""
         c = self.info(name)
-        at, sha = self._extra[name]
-        blob = self._blob(c.offset, c.length, sha, f"clip {name!r}")
+        blob = self._blob(c.offset, c.length, c.crc32, f"clip {name!r}")
         skeleton = self._blob(*self._skeletons[c.skeleton], f"the skeleton of clip {name!r}")
-        where = f"{self._label} (clip {name!r})"
-        skeleton_sections = unpack(skeleton, where)
-        if SKEL not in skeleton_sections:
-            self._fail(self._skeletons[c.skeleton][0], f"the skeleton of clip {name!r} holds no skeleton section")
-        return _rebuilt(blob, skeleton_sections[SKEL][0], at, where)
+        return _rebuilt(blob, skeleton, c.skeleton_at, f"{self._label} (clip {name!r})")
 
     def decode(self, name: str, frames: tuple[int, int] | None = None):
         """The clip decoded (:class:`~jaxmoc.codec.Decoded`), or frames ``a .. b-1`` of it."""

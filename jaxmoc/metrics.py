@@ -23,6 +23,7 @@ __all__ = [
     "jitter",
     "foot_skate",
     "contact_frames",
+    "contact_runs",
     "lowest_points",
 ]
 
@@ -101,6 +102,12 @@ def contact_frames(positions: np.ndarray, up_axis: int, height: float, frame_tim
     velocity[0] = velocity[1] if len(p) > 1 else 0.0
     low = p[..., up_axis] - p[..., up_axis].min(axis=0, keepdims=True) < height_limit
     return low & (velocity < speed_limit)
+
+
+def contact_runs(contact: np.ndarray) -> list[tuple[int, int]]:
+    """``(start, stop)`` of every run of True in a ``(T,)`` contact track (stop exclusive)."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], np.asarray(contact).astype(np.int8), [0]])))
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])]
 
 
 def foot_skate(original: np.ndarray, decoded: np.ndarray, up_axis: int, height: float, frame_time: float) -> float:

@@ -19,7 +19,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 import shutil
 import uuid
 from pathlib import Path
@@ -27,6 +26,7 @@ from typing import Callable
 
 from .codec import CodecSettings
 from .errors import JaxmocError
+from .io import atomic_write
 
 __all__ = ["PackJob", "compress_job", "pack", "parts_folder", "DASK_EXTRA"]
 
@@ -85,12 +85,6 @@ def parts_folder(library) -> Path:
     return library.with_name(library.name + ".parts")
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.part")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 def _finished(folder: Path, job: PackJob, key: str) -> bytes | None:
     """The part of ``job`` if one is there, its key is ``key`` and its bytes are the ones the key
     file vouches for (a part half-replaced by a crash is not)."""
@@ -107,18 +101,25 @@ def _finished(folder: Path, job: PackJob, key: str) -> bytes | None:
 def _save_part(folder: Path, job: PackJob, key: str, data: bytes) -> None:
     folder.mkdir(exist_ok=True)
     (folder / f"{job.name}.key").unlink(missing_ok=True)  # no old key over the new bytes, whatever stops us
-    _write_atomic(folder / f"{job.name}.jmoc", data)
-    _write_atomic(folder / f"{job.name}.key", json.dumps({"key": key, "sha256": hashlib.sha256(data).hexdigest()}).encode())
+    atomic_write(folder / f"{job.name}.jmoc", data, force=True)
+    atomic_write(folder / f"{job.name}.key", json.dumps({"key": key, "sha256": hashlib.sha256(data).hexdigest()}), force=True)
+
+
+def require_dask() -> None:
+    """Refuse, saying which extra to install, where Dask is not installed."""
+    import importlib.util
+
+    if importlib.util.find_spec("distributed") is None:
+        raise JaxmocError(f"packing on Dask workers needs Dask: {DASK_EXTRA} (or pack in this process: --workers 0)")
 
 
 def _cluster(workers: int | None, scheduler: str | None):
     """A Dask client: on ``scheduler``, or on a new local cluster of ``workers`` processes."""
-    try:
-        import logging
+    import logging
 
-        from distributed import Client, LocalCluster
-    except ImportError:
-        raise JaxmocError(f"packing on Dask workers needs Dask: {DASK_EXTRA} (or pack in this process: --workers 0)") from None
+    require_dask()
+    from distributed import Client, LocalCluster
+
     if scheduler is not None:
         try:
             return Client(scheduler, timeout=10), None

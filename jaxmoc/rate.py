@@ -54,6 +54,8 @@ PLANNED_TRIALS = {"pga": 10, "bounded": 5}
 K_CANDIDATES = (4, 6, 8, 10, 12, 14, 16, 20, 24, 28, 32, 40, 48)
 DROP_CANDIDATES = (1, 3)
 FINE = dict(position_step_cm=0.2, root_step_cm=0.2, rotation_step_deg=0.2)
+#: The fine steps as a scale of the default ones (the scale searches' first passing point).
+FINE_SCALE = FINE["position_step_cm"] / CodecSettings().position_step_cm
 #: A k probe that still misses the target and is not 2 % better than the k before it ends the
 #: probes of its end-joint set (when a larger set remains to try).
 FLAT = 0.98
@@ -98,8 +100,9 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
             dec = decode(enc.data)
             b = np.asarray(motion_global_positions(dec.motion))
             d = metrics.distortion(positions, b)
-            end_max = metrics.position_errors(positions, b, cm, list(dec.end_points))["max_cm"]
-            all_max = metrics.position_errors(positions, b, cm)["max_cm"]
+            errors = np.linalg.norm(positions - np.asarray(b, np.float64), axis=-1)  # per point and frame, once
+            end_max = float(errors[:, list(dec.end_points)].max() * cm)
+            all_max = float(errors.max() * cm)
             m = margin(d, end_max, all_max)
             record.update(decoded=True, distortion=d, end_max_cm=end_max, max_cm=all_max, margin=m, ok=m <= 1)
             if record["ok"] and (best is None or len(enc.data) < best[0]):
@@ -131,39 +134,35 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
         # k beyond the number of end-joint coordinates leaves the IK underdetermined: no gain
         constraints = 3 * len(skel.end_points(preset)) + 3
         preset_ks = [k for k in k_list if k <= constraints] or k_list[:1]
-        feasible_k = []
-        fine_margin = {}  # k -> the target margin of its decode at the fine steps
-        for k in preset_ks:
+        feasible_k, fine, previous = [], None, None  # margins of the last two k probes, at fine steps
+        for i, k in enumerate(preset_ks):
             settings = dataclasses.replace(base, geodesics=k, end_joints=preset,
                                            **{f: v for f, v in FINE.items() if f not in fixed})
             record = trial(settings)
             report(record, max(PLANNED_TRIALS["pga"] - len(trials), 0))
-            previous = fine_margin.get(preset_ks[preset_ks.index(k) - 1]) if k != preset_ks[0] else None
-            fine_margin[k] = record["margin"]
-            if fine_margin[k] <= 0.85 or (k == preset_ks[-1] and fine_margin[k] <= 1):
-                feasible_k.append(k)
-                nxt = preset_ks.index(k) + 1
-                if nxt < len(preset_ks):
-                    feasible_k.append(preset_ks[nxt])
+            previous, fine = fine, record["margin"]
+            if fine <= 0.85 or (i == len(preset_ks) - 1 and fine <= 1):
+                feasible_k = preset_ks[i:i + 2]  # this k and the next one
                 break
-            if fallback and previous is not None and fine_margin[k] > 1 and fine_margin[k] > FLAT * previous:
+            if fallback and previous is not None and fine > 1 and fine > FLAT * previous:
                 break  # more geodesics did not help: the end joints are what is missing, try more of them
         if not feasible_k and fallback:
             presets.append(fallback.pop(0))  # too few end joints for this target: add more
         drops = [base.drop_levels] if "drop_levels" in fixed else DROP_CANDIDATES
         combos = [(k, drop) for k in feasible_k for drop in drops]
-        fine_scale = FINE["position_step_cm"] / CodecSettings().position_step_cm
         for n, (k, drop) in enumerate(combos):
-            # the next k, not probed, is at least as good at fine steps as the one below it
-            search = ScaleSearch(fine_scale, fine_margin.get(k, fine_margin[feasible_k[0]]), slope)
-            while search.tried < bisection_steps and (scale := search.next()) is not None:
+            # the next k, not probed, is at least as good at fine steps as the one probed
+            search = ScaleSearch(FINE_SCALE, fine, slope)
+            scale = search.next() if bisection_steps > 0 else None
+            while scale is not None:
                 steps = {f: getattr(CodecSettings(), f) * scale for f in FINE if f not in fixed}
                 record = trial(dataclasses.replace(base, geodesics=k, end_joints=preset, drop_levels=drop, **steps),
                                skip_if_not_smaller=True)
                 search.record(scale, record["margin"])
-                more = 0 if search.tried >= bisection_steps or search.next() is None else bisection_steps - search.tried
+                scale = search.next() if search.tried < bisection_steps else None
+                more = 0 if scale is None else bisection_steps - search.tried
                 report(record, more + (len(combos) - n - 1) * bisection_steps)
-            slope = search.slope or slope
+            slope = search.slope
     if best is None:
         raise JaxmocError(
             f"no PGA/IK settings tried reach distortion {target_distortion} / end-joint error {max_end_joint_error_cm} cm"

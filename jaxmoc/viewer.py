@@ -126,12 +126,9 @@ def _check_length(frames: int, points: int, label: str) -> None:
         raise InvalidMotionError(text + "frames=(start, stop)", cli=text + "--frames START STOP")
 
 
-def _checked_positions(motion: Motion, label: str, up_axis: int) -> np.ndarray:
-    """Float64 global positions in cm, Y up, refused if not finite or too many for a page."""
-    from .kinematics import reference_positions
-
-    _check_length(motion.num_frames, motion.skeleton.num_points, label)
-    p = reference_positions(motion) * motion.skeleton.cm_per_unit
+def _checked_positions(motion: Motion, positions: np.ndarray, label: str, up_axis: int) -> np.ndarray:
+    """``motion``'s float64 global ``positions`` (file units) in cm, Y up, refused if not finite."""
+    p = positions * motion.skeleton.cm_per_unit
     if not np.all(np.isfinite(p)):
         frame = int(np.flatnonzero(~np.isfinite(p).all(axis=(1, 2)))[0])
         raise InvalidMotionError(f"{label}: frame {frame} has non-finite positions; nothing to draw")
@@ -172,10 +169,9 @@ def _contact_runs(positions_cm: np.ndarray, motion: Motion) -> list[list]:
     contact = metrics.contact_frames(positions_cm[:, feet], 1, s.height() * s.cm_per_unit, motion.frame_time)
     runs = []
     for i, foot in enumerate(feet):
-        edges = np.flatnonzero(np.diff(np.concatenate([[0], contact[:, i].astype(np.int8), [0]])))
-        for start, stop in zip(edges[::2], edges[1::2]):
+        for start, stop in metrics.contact_runs(contact[:, i]):
             x, z = positions_cm[start:stop, foot][:, [0, 2]].mean(axis=0)
-            runs.append([int(foot), int(start), int(stop), round(float(x), 1), round(float(z), 1)])
+            runs.append([int(foot), start, stop, round(float(x), 1), round(float(z), 1)])
     return runs
 
 
@@ -184,10 +180,10 @@ def _nice_ceiling(value: float) -> float:
     if value <= 0:
         return 1.0
     power = 10 ** np.floor(np.log10(value))
-    for m in (1, 2, 2.5, 5, 10):
+    for m in (1, 2, 2.5, 5):
         if m * power >= value * (1 - 1e-9):
             return float(m * power)
-    return float(10 * power)  # pragma: no cover
+    return float(10 * power)
 
 
 def page(motion: Motion, original: Motion | None = None, *, figures=None, title: str = "",
@@ -206,16 +202,29 @@ def page(motion: Motion, original: Motion | None = None, *, figures=None, title:
         error_scale_cm: the error at the top of the colour scale (default: the largest error,
             rounded up to 1, 2, 2.5 or 5 times a power of ten); larger errors take its colour.
     """
+    from .kinematics import reference_positions
+
     _check_scale(error_scale_cm)
     if int(first_frame) != first_frame or first_frame < 0:
         raise InvalidMotionError(f"first_frame must be a frame number (0 or more), got {first_frame!r}")
     label, original_label = labels
-    a = _checked_positions(motion, label, up_axis)
+    _check_length(motion.num_frames, motion.skeleton.num_points, label)
+    if original is not None:
+        _check_original(motion.skeleton, motion.num_frames, original.skeleton, original.num_frames, label, original_label)
+    return _page(motion, original, reference_positions(motion), None if original is None else reference_positions(original),
+                 figures=figures, title=title, labels=labels, up_axis=up_axis, first_frame=first_frame,
+                 error_scale_cm=error_scale_cm)
+
+
+def _page(motion: Motion, original: Motion | None, positions: np.ndarray, original_positions: np.ndarray | None, *,
+          figures, title, labels, up_axis, first_frame, error_scale_cm) -> ViewerPage:
+    """:func:`page` once its arguments are checked, from both motions' float64 global positions."""
+    label, original_label = labels
+    a = _checked_positions(motion, positions, label, up_axis)
     tracks = [(label, a)]
     b = None
     if original is not None:
-        _check_original(motion.skeleton, motion.num_frames, original.skeleton, original.num_frames, label, original_label)
-        b = _checked_positions(original, original_label, up_axis)
+        b = _checked_positions(original, original_positions, original_label, up_axis)
         tracks = [(original_label, b), (label, a)]
     reference = b if b is not None else a
     s = motion.skeleton
@@ -283,6 +292,12 @@ class _Source:
     motion: Motion | None = None
     data: bytes | None = None
     meta: dict | None = None
+    path: Path | None = None  # the file, when there is one
+
+    @property
+    def where(self) -> str | None:
+        """What errors about its bytes name: the path as given, or None for bytes in memory."""
+        return None if self.path is None else self.label
 
 
 def _read(source, skeleton, role: str = "motion") -> _Source:
@@ -298,7 +313,7 @@ def _read(source, skeleton, role: str = "motion") -> _Source:
         if role == "original":
             raise InvalidMotionError("the original to compare with is a motion (a Motion, or a .bvh or .amc file), "
                                      "not .jmoc bytes")
-        data, label = bytes(source), "<.jmoc bytes>"
+        data, label, path = bytes(source), "<.jmoc bytes>", None
     else:
         path = check_input(source)
         label = str(source)
@@ -308,15 +323,15 @@ def _read(source, skeleton, role: str = "motion") -> _Source:
         if role == "original":
             raise InvalidMotionError(f"{label}: the original to compare with is a motion file (.bvh, or .amc with its .asf)")
         data = path.read_bytes()
-    sections, meta = read_sections(data, None if label.startswith("<") else label)
-    return _Source(label, Path(label).name if not label.startswith("<") else "motion",
-                   read_skeleton(sections, meta, label), int(meta["frames"]), data=data, meta=meta)
+    sections, meta = read_sections(data, None if path is None else label)
+    return _Source(label, "motion" if path is None else path.name, read_skeleton(sections, meta, label),
+                   int(meta["frames"]), data=data, meta=meta, path=path)
 
 
-def _figures(shown: Motion, original: Motion | None, source: _Source, window) -> list[tuple[str, str]]:
-    """The corner's figures: the file's, and the errors against the original where there is one."""
-    from .kinematics import reference_positions
-
+def _figures(shown: Motion, source: _Source, window, positions: np.ndarray,
+             original_positions: np.ndarray | None) -> list[tuple[str, str]]:
+    """The corner's figures: the file's, and the errors against the original where there is one
+    (from both motions' float64 global positions)."""
     s = shown.skeleton
     rows = [("file", source.name)]
     if source.meta is not None:
@@ -326,8 +341,8 @@ def _figures(shown: Motion, original: Motion | None, source: _Source, window) ->
         rows += [("representation", meta["representation"] + bound), ("size", f"{len(source.data)} bytes, ratio {ratio:.1f}:1")]
     shown_frames = f"{window[0]}..{window[1] - 1} of {source.frames}" if window else f"{source.frames}"
     rows.append(("frames", f"{shown_frames} at {shown.frame_rate:.4g} fps, {s.num_points} points"))
-    if original is not None:
-        a, b = reference_positions(original), reference_positions(shown)
+    if original_positions is not None:
+        a, b = original_positions, positions
         err = metrics.position_errors(a, b, s.cm_per_unit)
         rows.append(("d", f"{metrics.distortion(a, b):.2f}" + (" (these frames)" if window else "")))
         rows.append(("error", f"max {err['max_cm']:.2f} cm, mean {err['mean_cm']:.2f} cm"))
@@ -348,6 +363,7 @@ def view(source, compare=None, *, skeleton=None, frames: tuple[int, int] | None 
     """
     from .codec import decode
     from .codec.bounded import check_frames
+    from .kinematics import reference_positions
 
     _check_scale(error_scale_cm)
     shown = _read(source, skeleton)
@@ -359,12 +375,15 @@ def view(source, compare=None, *, skeleton=None, frames: tuple[int, int] | None 
         _check_original(shown.skeleton, shown.frames, reference.skeleton, reference.frames, shown.label, reference.label)
         original = reference.motion if window is None else reference.motion.slice(*window)
     if shown.data is not None:
-        motion = decode(shown.data, None if shown.label.startswith("<") else shown.label, frames=window).motion
+        motion = decode(shown.data, shown.where, frames=window).motion
     else:
         motion = shown.motion if window is None else shown.motion.slice(*window)
     labels = ("decoded" if shown.data is not None else shown.name, reference.name if compare is not None else "original")
-    result = page(motion, original, figures=_figures(motion, original, shown, window), title=title or shown.name,
-                  labels=labels, first_frame=window[0] if window else 0, error_scale_cm=error_scale_cm)
+    positions = reference_positions(motion)  # float64 FK once, for the figures and the page
+    original_positions = None if original is None else reference_positions(original)
+    result = _page(motion, original, positions, original_positions,
+                   figures=_figures(motion, shown, window, positions, original_positions), title=title or shown.name,
+                   labels=labels, up_axis=1, first_frame=window[0] if window else 0, error_scale_cm=error_scale_cm)
     if path is not None:
         given = [p for p in (source, compare, skeleton) if isinstance(p, (str, Path))]
         result.save(path, force, inputs=given)  # never over one of its inputs, even with force

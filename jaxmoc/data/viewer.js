@@ -179,7 +179,7 @@
       for (let i = 0; i < data.points; i++) {
         const c = toCamera(frame, point(track, state.frame, i));
         const style = coloured ? colourOf(errors[state.frame * data.points + i] / data.errors.scale_cm)
-                               : (faint ? ORIGINAL : (comparing ? ORIGINAL : NEUTRAL));
+                               : (comparing ? ORIGINAL : NEUTRAL);
         if (parents[i] >= 0) {
           const seg = clipped(toCamera(frame, point(track, state.frame, parents[i])), c);
           if (seg) items.push({ depth: (seg[0][2] + seg[1][2]) / 2, seg, style, faint });

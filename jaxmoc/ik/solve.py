@@ -332,19 +332,21 @@ def _finish(residual: EndPointResidual, t, root_p, root_q, targets, translations
     return rotations, jnp.sqrt(jnp.mean(jnp.sum((positions - targets) ** 2, -1), -1))
 
 
-def _compiled(name: str, body, residual: EndPointResidual, solver: IKSolver, args: tuple):
-    """``body(residual, solver, *args)`` as one stored executable for these arguments' shapes (see
+def _compiled(name: str, body, residual: EndPointResidual, args: tuple, static=()):
+    """``body(residual, *args)`` as one stored executable for these arguments' shapes (see
     :func:`jaxmoc.cache.executable`): the residual's arrays are arguments and its static fields
-    part of the key, so a new process loads the executable instead of tracing it. Returns a
-    function of ``args`` giving NumPy arrays."""
-    arrays, static = eqx.partition(residual, eqx.is_array)
+    part of the key, with ``static`` (what else ``body`` closes over: the solver), so a new
+    process loads the executable instead of tracing it. Returns a function of ``args`` giving
+    NumPy arrays."""
+    arrays, residual_static = eqx.partition(residual, eqx.is_array)
     leaves, tree = jax.tree.flatten(arrays)
 
     def run(leaves, *frame_args):
-        return body(eqx.combine(jax.tree.unflatten(tree, leaves), static), solver, *frame_args)
+        return body(eqx.combine(jax.tree.unflatten(tree, leaves), residual_static), *frame_args)
 
     # the treedef string holds every static field; the static part's leaves are any other non-array values
-    compiled = executable(name, run, (leaves, *args), static=(str(tree), repr(jax.tree.leaves(static)), solver))
+    compiled = executable(name, run, (leaves, *args),
+                          static=(str(tree), repr(jax.tree.leaves(residual_static)), *static))
     return lambda *frame_args: [np.asarray(x) for x in compiled(leaves, *frame_args)]
 
 
@@ -418,16 +420,19 @@ def solve_ik(
     chunk = min(options.chunk, _bucket(n))
     compiled = {}
 
-    def run(name, body, *arrays):
+    def run(name, body, static, *arrays):
         if name not in compiled:
-            compiled[name] = _compiled(name, body, residual, solver, arrays)
+            compiled[name] = _compiled(name, body, residual, arrays, static)
         return compiled[name](*arrays)
+
+    def solve_chunk(r, *arrays):
+        return solve_frames(r, solver, *arrays)
 
     def solve(max_steps, start, frames=None):
         """The chunked solve of every frame, or of the frames ``frames`` indexes: NumPy ``(t, status, steps)``."""
         pick = (lambda a: a) if frames is None else (lambda a: None if a is None else a[frames])
         budget = np.full((chunk,), max_steps, np.int32)
-        return _chunked(lambda *a: run("ik.solve_frames", solve_frames, budget, *a),
+        return _chunked(lambda *a: run("ik.solve_frames", solve_chunk, (solver,), budget, *a),
                         [np.asarray(start, np.float32), pick(root_positions), pick(root_rotations), pick(targets),
                          pick(translations)], chunk)
 
@@ -441,7 +446,7 @@ def solve_ik(
             break
         t[again], status[again], n_again = solve(options.refine_steps, t[again], again)
         steps[again] += n_again
-    rotations, rms = _chunked(lambda *a: run("ik.finish", lambda r, _, *b: _finish(r, *b), *a),
+    rotations, rms = _chunked(lambda *a: run("ik.finish", _finish, (), *a),  # the solver plays no part
                               [t, root_positions, root_rotations, targets, translations], chunk)
     return IKResult(t, rotations, status, rms, steps)
 
