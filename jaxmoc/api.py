@@ -31,7 +31,7 @@ REPRESENTATIONS = ("auto", "pga", "bounded")
 def encode_motion(motion: Motion, settings: CodecSettings | None = None, *, fixed=frozenset(),
                   target_distortion: float | None = None, max_error_cm: float | None = None,
                   max_end_joint_error_cm: float | None = None, representation: str = "auto",
-                  on_trial: OnTrial | None = None):
+                  on_trial: OnTrial | None = None, shared_model=None):
     """Encode ``motion``: the smallest file meeting the targets, or ``settings`` as they are.
 
     Targets (each measured on the real decode): ``target_distortion`` (DESIGN.md §4),
@@ -45,6 +45,10 @@ def encode_motion(motion: Motion, settings: CodecSettings | None = None, *, fixe
     ``on_trial(trial, planned)`` follows the searches' trials, numbered across both (see
     :data:`jaxmoc.rate.OnTrial`).
 
+    ``shared_model`` (a :class:`~jaxmoc.pga.PoseModel` of clips of this skeleton, as a library
+    shares it) replaces the clip's own pose model in PGA/IK files; files are then compared by
+    their bytes less the shared model's (``shared_bytes``), what they cost in a library.
+
     Returns an :class:`~jaxmoc.codec.Encoded` or :class:`~jaxmoc.codec.BoundedEncoded` (both have
     ``data``, ``representation`` and ``encode_s``).
     """
@@ -57,7 +61,7 @@ def encode_motion(motion: Motion, settings: CodecSettings | None = None, *, fixe
         if representation == "bounded":
             raise JaxmocError("an error-bounded file needs a bound: give max_error_cm",
                               cli="an error-bounded file needs a bound: give --max-error-cm CM")
-        return encode(motion, settings)
+        return encode(motion, settings, shared_model=shared_model)
     candidates, refusals = [], []
     searches = [r for r in ("bounded", "pga") if representation in ("auto", r)]
     reported: dict[str, int] = {}  # trials each search has reported (a search that failed included)
@@ -85,7 +89,7 @@ def encode_motion(motion: Motion, settings: CodecSettings | None = None, *, fixe
     if representation == "pga" or (representation == "auto" and _pga_can_meet(motion, settings, max_error_cm)):
         try:
             pga = choose_settings(motion, target_distortion, max_end_joint_error_cm, settings, fixed=set(fixed),
-                                  max_error_cm=max_error_cm, on_trial=follow("pga")).encoded
+                                  max_error_cm=max_error_cm, on_trial=follow("pga"), shared_model=shared_model).encoded
             if max_error_cm is None or _keeps_bound(motion, pga.data, max_error_cm):
                 candidates.append(pga)
         except JaxmocError as e:
@@ -94,7 +98,7 @@ def encode_motion(motion: Motion, settings: CodecSettings | None = None, *, fixe
             refusals.append(e)
     if not candidates:
         raise refusals[0]
-    return min(candidates, key=lambda e: len(e.data))
+    return min(candidates, key=lambda e: len(e.data) - e.shared_bytes)
 
 
 def _keeps_bound(motion: Motion, data: bytes, max_error_cm: float) -> bool:

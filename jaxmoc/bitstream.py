@@ -4,7 +4,8 @@ Layout (all integers little-endian)::
 
     offset  size  field
     0       4     magic b"JMOC"
-    4       2     format version (1: PGA/IK; 2: a ``representation`` in the header, see jaxmoc.codec)
+    4       2     format version (1: PGA/IK; 2: a ``representation`` in the header, see jaxmoc.codec;
+                  3: a pose model in a section of its own, see jaxmoc.codec.model)
     6       2     number of sections S
     8       ...   S sections, each: tag (4 ASCII bytes), method (1 byte), stored length (u32),
                   raw length (u32), then the stored bytes
@@ -30,13 +31,13 @@ import numpy as np
 
 from .errors import JmocFormatError
 
-__all__ = ["MAGIC", "VERSION", "VERSIONS", "pack", "assemble", "stored_sections", "unpack", "container_version", "encode_varints",
+__all__ = ["MAGIC", "VERSION", "VERSIONS", "pack", "assemble", "stored_sections", "replace_section", "section_size", "unpack", "container_version", "encode_varints",
            "decode_varints", "MAX_SECTION_BYTES"]
 
 MAGIC = b"JMOC"
 #: The newest format version this module writes and reads; it reads every one of ``VERSIONS``.
-VERSION = 2
-VERSIONS = (1, 2)
+VERSION = 3
+VERSIONS = (1, 2, 3)
 MAX_SECTION_BYTES = 1 << 28
 _LZMA_FILTERS = [{"id": lzma.FILTER_LZMA2, "preset": 9 | lzma.PRESET_EXTREME}]
 _SECTION_HEADER = struct.Struct("<4sBII")
@@ -178,6 +179,22 @@ def unpack(data: bytes, path=None) -> dict[bytes, tuple[bytes, int]]:
     if offset != end:
         raise JmocFormatError(path, offset, f"{end - offset} unexpected bytes after the last section")
     return sections
+
+
+def replace_section(data: bytes, tag: bytes, payload: bytes) -> bytes:
+    """Valid container ``data`` with section ``tag``'s payload replaced (stored in its smallest
+    form); every other section copied as stored."""
+    records = [(t, *_smallest_form(bytes(payload)), len(payload)) if t == tag else (t, m, stored, raw)
+               for t, m, stored, raw in stored_sections(data)]
+    return assemble(records, container_version(data))
+
+
+def section_size(data: bytes, tag: bytes) -> int:
+    """Bytes the section ``tag`` takes in valid container ``data``, its header included (0: none)."""
+    for record in stored_sections(data):
+        if record[0] == tag:
+            return _SECTION_HEADER.size + len(record[2])
+    return 0
 
 
 def container_version(data: bytes) -> int:

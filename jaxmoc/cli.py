@@ -480,13 +480,21 @@ def _pack(args) -> int:
     def on_clip(job, resumed):  # one more clip done
         progress.update(note=f"{job.name}{' (resumed)' if resumed else ''}")
 
+    def on_fit(round_):
+        progress.update(progress.done, note=f"fitting shared pose models, round {round_}")
+
     result = pack(jobs, out, workers=workers, scheduler=args.scheduler, cache=str(Path(cache_dir()).resolve()), force=args.force,
-                  inputs=(*sources, skeleton), on_clip=on_clip)
+                  inputs=(*sources, skeleton), on_clip=on_clip, pose_model=args.pose_model, on_fit=on_fit)
     progress.close()
     where = f"on {args.scheduler}" if args.scheduler else (f"{workers} workers" if workers else "in this process")
     resumed = f", {result['resumed']} resumed from {parts_folder(out)}" if result["resumed"] else ""
-    print(f"{out}: {result['clips']} clips, {result['bytes']} bytes (their single .jmoc files: "
-          f"{result['single_bytes']} bytes), {where}{resumed}")
+    models = ""
+    if result["models"]:
+        saved = f" ({result['model_saved']} bytes saved)" if result["model_saved"] is not None else ""
+        models = (f", {result['models']} shared pose model{'s' * (result['models'] != 1)} used by "
+                  f"{result['model_clips']} clips{saved}")
+    single = f" (their single .jmoc files: {result['single_bytes']} bytes)" if result["single_bytes"] is not None else ""
+    print(f"{out}: {result['clips']} clips, {result['bytes']} bytes{single}{models}, {where}{resumed}")
     return 0
 
 
@@ -498,13 +506,16 @@ def _ls(args) -> int:
         for name in lib.names:
             c = lib.info(name)
             rows.append({"name": c.name, "source": c.source, "format": c.format, "representation": c.representation,
-                         "frames": c.frames, "frame_rate": c.frame_rate, "skeleton": c.skeleton, "bytes": c.length})
+                         "frames": c.frames, "frame_rate": c.frame_rate, "skeleton": c.skeleton, "model": c.model,
+                         "bytes": c.length})
     if args.json:
         for row in rows:
             print(json.dumps(row))
         return 0
+    for row in rows:
+        row["pose model"] = "-" if row["representation"] != "pga" else ("own" if row["model"] is None else f"shared {row['model']}")
     _print_table(rows, [("name", "{}"), ("frames", "{}"), ("frame_rate", "{:.4g}"), ("representation", "{}"),
-                        ("skeleton", "{}"), ("bytes", "{}"), ("source", "{}")])
+                        ("skeleton", "{}"), ("pose model", "{}"), ("bytes", "{}"), ("source", "{}")])
     return 0
 
 
@@ -637,6 +648,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="compress on a local Dask cluster of N worker processes (0: in this process; "
                         "default: one per core where Dask is installed)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="compress on the Dask cluster at ADDRESS (tcp://HOST:PORT)")
+    p.add_argument("--pose-model", choices=("auto", "clip", "shared"), default="auto",
+                   help="PGA clips of one hierarchy share a pose model fitted on them all: 'auto' where it makes the "
+                        "library smaller at the targets (without a target: never), 'shared' for every clip of a "
+                        "family of two or more, 'clip' never (default auto)")
     _add_codec_flags(p)
     _add_run_flags(p)
     p.set_defaults(run=_pack)

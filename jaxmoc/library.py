@@ -1,31 +1,35 @@
 """Motion libraries: many clips in one ``.jmlib`` file, each readable and decodable on its own.
 
-A library holds ``.jmoc`` files as they are written by :func:`jaxmoc.compress`, less their
-skeleton section, which clips of one skeleton share. A reader opens the footer and the index,
-then reads a clip's bytes (and its skeleton's) by their offsets: no other byte of the file. The
-``.jmoc`` it rebuilds is byte for byte the one the single-file compression wrote (checked when
-the library is written), so a clip decodes exactly as its own file would.
+A library holds ``.jmoc`` files as :func:`jaxmoc.compress` (or a pack's shared-model encoder)
+wrote them, less the sections clips share: the skeleton section, shared by the clips of one
+skeleton, and the pose-model section of clips encoded with a library's shared model (format
+version 3, see :mod:`jaxmoc.codec.model`). A reader opens the footer and the index, then reads a
+clip's bytes (and its skeleton's and model's) by their offsets: no other byte of the file. The
+``.jmoc`` it rebuilds is byte for byte the one it was given (checked when the library is
+written), so a clip decodes exactly as that file would.
 
 Layout (integers little-endian)::
 
     offset   size  field
     0        8     magic b"JMLIB\\r\\n\\x1a"
-    8        2     format version (1)
+    8        2     format version: 2 with shared models, else 1 (as libraries were before them)
     10       6     reserved, zero
     16       ...   blobs, each a ``.jmoc`` container (jaxmoc.bitstream): every distinct skeleton
-                   (one ``SKEL`` section), then every clip (its sections less ``SKEL``)
+                   (one ``SKEL`` section) and shared model (one ``MODL`` section), each where the
+                   first clip using it comes, then the clip (its sections less those)
     I        L     the index: zlib-compressed JSON (below)
     end-56   8     I, the index's offset
     end-48   8     L, its length
     end-40   32    SHA-256 of the index bytes
     end-8    8     magic b"JMLIBEND"
 
-The index: ``{"format": 1, "skeletons": [{"offset", "length", "crc32"}], "clips": [{"name",
-"source", "format", "representation", "frames", "frame_time", "skeleton", "skeleton_at",
-"offset", "length", "crc32"}]}``; ``skeleton`` is an index into ``skeletons`` and
-``skeleton_at`` the position of the ``SKEL`` section among the clip's sections. Every blob's
-CRC-32 is in the index (and in the blob: each is a checked container), so a corrupt clip is
-refused by name while the others read.
+The index: ``{"format": 1 or 2, "skeletons": [{"offset", "length", "crc32"}], "models": [the same, version 2],
+"clips": [{"name", "source", "format", "representation", "frames", "frame_time", "skeleton",
+"skeleton_at", "model", "model_at", "offset", "length", "crc32"}]}``; ``skeleton`` is an index
+into ``skeletons`` and ``skeleton_at`` the position of the ``SKEL`` section among the clip's
+sections; ``model`` an index into ``models`` and ``model_at`` its section's position (both
+absent where the clip's model is its own). Every blob's CRC-32 is in the index (and in the blob: each
+is a checked container), so a corrupt clip is refused by name while the others read.
 """
 
 from __future__ import annotations
@@ -47,12 +51,15 @@ __all__ = ["Library", "write_library", "library_bytes", "LIBRARY_VERSION", "MAGI
 
 MAGIC = b"JMLIB\r\n\x1a"
 FOOTER_MAGIC = b"JMLIBEND"
-LIBRARY_VERSION = 1
+LIBRARY_VERSION = 2
+#: Library versions this module reads.
+LIBRARY_VERSIONS = (1, 2)
 _HEADER = struct.Struct("<8sH6x")
 _FOOTER = struct.Struct("<QQ32s8s")
 #: The largest index a reader accepts (about 200 bytes a clip: a million clips).
 MAX_INDEX_BYTES = 1 << 28
 SKEL = b"SKEL"
+MODL = b"MODL"
 
 
 def check_clip_name(name) -> str | None:
@@ -77,8 +84,8 @@ def library_bytes(clips) -> bytes:
     from .codec import read_sections
 
     out = bytearray(_HEADER.pack(MAGIC, LIBRARY_VERSION))
-    skeletons: list[dict] = []
-    by_record: dict[tuple, int] = {}  # a skeleton section as stored -> its index
+    shared: dict[bytes, list[dict]] = {SKEL: [], MODL: []}  # blobs of each shared kind, in order
+    by_record: dict[tuple, int] = {}  # a shared section as stored -> its index among its kind
     entries = []
     seen = set()
     for name, source, data in clips:
@@ -90,24 +97,37 @@ def library_bytes(clips) -> bytes:
         _, meta = read_sections(data, source)
         records = stored_sections(data, source)  # sections as stored: copied, never recompressed
         tags = [record[0] for record in records]
-        skeleton = records[tags.index(SKEL)]
-        if skeleton not in by_record:
-            blob = assemble([skeleton], 1)
-            by_record[skeleton] = len(skeletons)
-            skeletons.append({"offset": len(out), "length": len(blob), "crc32": _digest(blob)})
-            out += blob
-        blob = assemble([r for r in records if r[0] != SKEL], container_version(data))
+        places = {}
+        for tag in (SKEL, MODL):
+            if tag not in tags:
+                continue
+            record = records[tags.index(tag)]
+            if record not in by_record:
+                blob = assemble([record], 1)
+                by_record[record] = len(shared[tag])
+                shared[tag].append({"offset": len(out), "length": len(blob), "crc32": _digest(blob)})
+                out += blob
+            places[tag] = (by_record[record], tags.index(tag))
+        blob = assemble([r for r in records if r[0] not in places], container_version(data))
         entry = {"name": name, "source": source, "format": meta["format"], "representation": meta["representation"],
                  "frames": int(meta["frames"]), "frame_time": float(meta["frame_time"]),
-                 "skeleton": by_record[skeleton], "skeleton_at": tags.index(SKEL),
+                 "skeleton": places[SKEL][0], "skeleton_at": places[SKEL][1],
                  "offset": len(out), "length": len(blob), "crc32": _digest(blob)}
-        if _rebuilt(blob, assemble([skeleton], 1), entry["skeleton_at"], source) != bytes(data):
+        if MODL in places:  # absent: the clip's model is its own
+            entry["model"], entry["model_at"] = places[MODL]
+        inserts = [(at, records[at]) for _, at in places.values()]
+        if _rebuilt(blob, [(at, assemble([record], 1)) for at, record in inserts], source) != bytes(data):
             raise JaxmocError(f"{source}: its .jmoc does not rebuild byte for byte from a library; "
                               "re-compress it with this version of jaxmoc")
         entries.append(entry)
         out += blob
-    index = zlib.compress(json.dumps({"format": LIBRARY_VERSION, "skeletons": skeletons, "clips": entries},
-                                     separators=(",", ":"), ensure_ascii=False).encode("utf-8"), 9)
+    # a library without shared models is written as version 1, which older readers read too
+    version = LIBRARY_VERSION if shared[MODL] else 1
+    index = {"format": version, "skeletons": shared[SKEL], "clips": entries}
+    if shared[MODL]:
+        index["models"] = shared[MODL]
+    index = zlib.compress(json.dumps(index, separators=(",", ":"), ensure_ascii=False).encode("utf-8"), 9)
+    out[8:10] = struct.pack("<H", version)
     offset = len(out)
     out += index
     out += _FOOTER.pack(offset, len(index), hashlib.sha256(index).digest(), FOOTER_MAGIC)
@@ -123,16 +143,18 @@ def write_library(path, clips, force: bool = False, inputs=()) -> int:
     return len(data)
 
 
-def _rebuilt(blob: bytes, skeleton_blob: bytes, at: int, where) -> bytes:
-    """The ``.jmoc`` of a clip blob with the skeleton blob's section put back in its place (the
-    stored bytes copied: nothing is recompressed)."""
+def _rebuilt(blob: bytes, inserts: list[tuple[int, bytes]], where) -> bytes:
+    """The ``.jmoc`` of a clip blob with each shared blob's one section put back at its position
+    (``inserts``: ``(position, blob)``; the stored bytes are copied: nothing is recompressed)."""
     records = stored_sections(blob, where)
-    skeleton = [r for r in stored_sections(skeleton_blob, where) if r[0] == SKEL]
-    if not skeleton:
-        raise JmocFormatError(where, None, "its skeleton blob holds no skeleton section")
-    if not 0 <= at <= len(records) or any(r[0] == SKEL for r in records):
-        raise JmocFormatError(where, None, f"the index puts the skeleton at section {at} of {len(records)}")
-    records.insert(at, skeleton[0])
+    for at, shared_blob in sorted(inserts):
+        section = stored_sections(shared_blob, where)
+        tag = section[0][0] if len(section) == 1 else None
+        if tag not in (SKEL, MODL):
+            raise JmocFormatError(where, None, "a shared blob of the clip holds no skeleton or model section")
+        if not 0 <= at <= len(records) or any(r[0] == tag for r in records):
+            raise JmocFormatError(where, None, f"the index puts its {tag.decode()} section at {at} of {len(records)}")
+        records.insert(at, section[0])
     return assemble(records, container_version(blob))
 
 
@@ -152,6 +174,9 @@ class ClipInfo:
     length: int
     skeleton_at: int = dataclasses.field(default=0, repr=False)  # the SKEL section's place among the clip's
     crc32: int = dataclasses.field(default=0, repr=False)
+    #: the shared pose model the clip uses (an index among the library's), or None: its own
+    model: int | None = None
+    model_at: int = dataclasses.field(default=0, repr=False)
 
     @property
     def frame_rate(self) -> float:
@@ -164,7 +189,7 @@ class Library:
     ``jmoc(name)`` for the clip's ``.jmoc`` bytes.
 
     Opening reads the footer and the index only; each clip read reads its own bytes and its
-    skeleton's, nothing else, so a library serves as the data source of a training loop without
+    skeleton's (and its shared model's), nothing else, so a library serves as the data source of a training loop without
     unpacking it. ``source`` is a path or a binary file object with ``seek`` and ``read``.
     Corrupt or truncated libraries raise :class:`~jaxmoc.errors.JmocFormatError` naming the byte
     offset (and the clip, for a clip's bytes); a corrupt clip leaves the others readable.
@@ -211,8 +236,9 @@ class Library:
         magic, version = _HEADER.unpack(self._read_at(0, _HEADER.size))
         if magic != MAGIC:
             self._fail(0, "wrong magic bytes: not a .jmlib library")
-        if version != LIBRARY_VERSION:
-            self._fail(8, f"library format version {version} is not supported (this jaxmoc reads {LIBRARY_VERSION})")
+        if version not in LIBRARY_VERSIONS:
+            self._fail(8, f"library format version {version} is not supported (this jaxmoc reads "
+                          f"{', '.join(map(str, LIBRARY_VERSIONS))}); upgrade jaxmoc to read it")
         footer_at = size - _FOOTER.size
         offset, length, digest, end = _FOOTER.unpack(self._read_at(footer_at, _FOOTER.size))
         if end != FOOTER_MAGIC:
@@ -228,13 +254,19 @@ class Library:
             if inflate.unconsumed_tail or not inflate.eof:
                 raise ValueError("the index inflates past its limit or is incomplete")
             index = json.loads(text.decode("utf-8"))
-            self._skeletons = [(_whole(s["offset"], _HEADER.size, offset), _whole(s["length"], 1, offset),
-                                _whole(s["crc32"], 0, 2**32 - 1)) for s in index["skeletons"]]
+            def blobs(entries):
+                return [(_whole(s["offset"], _HEADER.size, offset), _whole(s["length"], 1, offset),
+                         _whole(s["crc32"], 0, 2**32 - 1)) for s in entries]
+
+            self._skeletons = blobs(index["skeletons"])
+            self._models = blobs(index["models"]) if version >= 2 else []
             clips = [ClipInfo(_text(c["name"]), _text(c["source"]), _text(c["format"]), _text(c["representation"]),
                               _whole(c["frames"], 1, 2**31), _positive(c["frame_time"]),
                               _whole(c["skeleton"], 0, len(self._skeletons) - 1),
                               _whole(c["offset"], _HEADER.size, offset), _whole(c["length"], 1, offset),
-                              _whole(c["skeleton_at"], 0, 64), _whole(c["crc32"], 0, 2**32 - 1))
+                              _whole(c["skeleton_at"], 0, 64), _whole(c["crc32"], 0, 2**32 - 1),
+                              *((None, 0) if version < 2 or c.get("model") is None else
+                                (_whole(c["model"], 0, len(self._models) - 1), _whole(c["model_at"], 0, 64))))
                      for c in index["clips"]]
         except (ValueError, KeyError, TypeError, AttributeError, IndexError, OverflowError, RecursionError,
                 zlib.error) as e:
@@ -243,6 +275,10 @@ class Library:
             if (why := check_clip_name(c.name)) is not None:
                 self._fail(offset, f"the index's {why}")
             ranges = [(c.offset, c.length), self._skeletons[c.skeleton][:2]]
+            if c.model is not None:
+                ranges.append(self._models[c.model][:2])
+                if c.model_at == c.skeleton_at:
+                    self._fail(offset, f"the index puts clip {c.name!r}'s skeleton and model at one position")
             if any(o + n > offset for o, n in ranges):
                 self._fail(offset, f"the index places clip {c.name!r} outside the library's blobs")
         self._clips = {c.name: c for c in clips}
@@ -282,8 +318,10 @@ class Library:
         """The clip's ``.jmoc`` bytes, as its single-file compression wrote them."""
         c = self.info(name)
         blob = self._blob(c.offset, c.length, c.crc32, f"clip {name!r}")
-        skeleton = self._blob(*self._skeletons[c.skeleton], f"the skeleton of clip {name!r}")
-        return _rebuilt(blob, skeleton, c.skeleton_at, f"{self._label} (clip {name!r})")
+        inserts = [(c.skeleton_at, self._blob(*self._skeletons[c.skeleton], f"the skeleton of clip {name!r}"))]
+        if c.model is not None:
+            inserts.append((c.model_at, self._blob(*self._models[c.model], f"the pose model of clip {name!r}")))
+        return _rebuilt(blob, inserts, f"{self._label} (clip {name!r})")
 
     def decode(self, name: str, frames: tuple[int, int] | None = None):
         """The clip decoded (:class:`~jaxmoc.codec.Decoded`), or frames ``a .. b-1`` of it."""

@@ -25,7 +25,7 @@ from . import quaternions as quat
 from .errors import InvalidMotionError
 from .skeleton import Motion
 
-__all__ = ["PoseModel", "intrinsic_mean", "tangent_vectors", "fit_pga"]
+__all__ = ["PoseModel", "intrinsic_mean", "tangent_vectors", "fit_pga", "tangent_moments", "MOMENT_CHUNK"]
 
 Form = Literal["product", "sum"]
 
@@ -69,6 +69,43 @@ def fit_pga(rotations: jax.Array):
     values, vectors = jnp.linalg.eigh(moment)
     values, vectors = values[::-1], vectors[:, ::-1]
     return mean, vectors.T.reshape(-1, rotations.shape[1], 3), jnp.maximum(values, 0.0)
+
+
+#: Frames per call in :func:`tangent_moments`: one compiled shape per joint count, whatever the
+#: clip's length (a shape per length would compile once per clip of a library).
+MOMENT_CHUNK = 512
+
+
+@jax.jit
+def _chunk_moments(mean: jax.Array, rotations: jax.Array, weights: jax.Array):
+    u = tangent_vectors(mean, rotations).reshape(rotations.shape[0], -1)
+    weighted = u * weights[:, None]
+    return jnp.sum(weighted, axis=0), weighted.T @ u
+
+
+def tangent_moments(mean, rotations) -> tuple[np.ndarray, np.ndarray, int]:
+    """The sufficient statistics of PGA about ``mean``: ``(sum_t u_t (3n,), sum_t u_t u_t^T
+    (3n, 3n), T)`` in float64, ``u_t = log(mean^-1 q_t)`` flattened, for ``(n, 4)`` mean and
+    ``(T, n, 4)`` rotations.
+
+    Statistics of several clips add up, so a model of many clips is fitted without holding them
+    in one place (:meth:`PoseModel.from_moments`; the Karcher step is ``mean <- mean
+    exp(sum / T)``). Computed in float32 over :data:`MOMENT_CHUNK` frames at a time and summed
+    in float64.
+    """
+    rotations = np.asarray(rotations, np.float32)
+    frames, n = rotations.shape[:2]
+    mean = jnp.asarray(mean, jnp.float32)
+    total, moment = np.zeros(3 * n), np.zeros((3 * n, 3 * n))
+    for start in range(0, frames, MOMENT_CHUNK):
+        chunk = rotations[start:start + MOMENT_CHUNK]
+        used = chunk.shape[0]
+        padded = np.concatenate([chunk, np.broadcast_to(np.float32([1, 0, 0, 0]), (MOMENT_CHUNK - used, n, 4))])
+        weights = (np.arange(MOMENT_CHUNK) < used).astype(np.float32)
+        s, m = _chunk_moments(mean, jnp.asarray(padded), jnp.asarray(weights))
+        total += np.asarray(s, np.float64)
+        moment += np.asarray(m, np.float64)
+    return total, moment, frames
 
 
 class PoseModel(eqx.Module):
@@ -131,6 +168,22 @@ class PoseModel(eqx.Module):
             k = int(np.searchsorted(fraction, variance - 1e-7) + 1)
         k = full if k is None else max(1, min(int(k), full))
         return cls(mean, vectors[:k], values[:k], jnp.sum(values), joints, form)
+
+    @classmethod
+    def from_moments(cls, mean, moment, count: int, k: int, joints: tuple[int, ...], form: Form = "sum") -> "PoseModel":
+        """The model of pooled data from its statistics at its mean (see :func:`tangent_moments`):
+        ``(n, 4)`` mean, ``(3n, 3n)`` summed second moment over ``count`` frames; ``k`` leading
+        geodesics, each signed so that its largest entry is positive (a sign the eigensolver
+        leaves free, fixed so that the model does not depend on it)."""
+        if form not in ("product", "sum"):
+            raise ValueError(f"form must be 'product' or 'sum', got {form!r}")
+        n = len(joints)
+        values, vectors = np.linalg.eigh(np.asarray(moment, np.float64) / count)
+        values, vectors = np.maximum(values[::-1], 0.0), vectors[:, ::-1].T
+        vectors = vectors * np.where(vectors[np.arange(len(vectors)), np.abs(vectors).argmax(axis=1)] < 0, -1.0, 1.0)[:, None]
+        k = max(1, min(int(k), 3 * n))
+        return cls(jnp.asarray(np.asarray(mean), jnp.float32), jnp.asarray(vectors[:k].reshape(k, n, 3), jnp.float32),
+                   jnp.asarray(values[:k], jnp.float32), jnp.asarray(values.sum(), jnp.float32), tuple(joints), form)
 
     @property
     def k(self) -> int:

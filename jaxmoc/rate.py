@@ -71,12 +71,15 @@ class RateResult:
 
 def choose_settings(motion: Motion, target_distortion: float | None, max_end_joint_error_cm: float | None = None,
                     base: CodecSettings = CodecSettings(), fixed: set[str] = frozenset(), bisection_steps: int = 4,
-                    *, max_error_cm: float | None = None, on_trial: OnTrial | None = None) -> RateResult:
+                    *, max_error_cm: float | None = None, on_trial: OnTrial | None = None,
+                    shared_model: PoseModel | None = None) -> RateResult:
     """Search PGA/IK settings for the smallest file meeting the targets on this clip (see module doc).
 
     Targets: the distortion, the largest end-joint error, and the largest error over every joint
     and End Site (``max_error_cm``), each measured on the real decode. ``on_trial(trial, planned)``
-    is called after each trial (see :data:`OnTrial`).
+    is called after each trial (see :data:`OnTrial`). With ``shared_model`` (a library's, see
+    :func:`jaxmoc.codec.encode`), every trial uses it, ``k`` up to its own, and files are compared
+    by their bytes less the shared model's.
     """
     if target_distortion is None and max_end_joint_error_cm is None and max_error_cm is None:
         raise ValueError("give target_distortion, max_end_joint_error_cm and/or max_error_cm")
@@ -89,14 +92,18 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
         """Encode, and decode unless ``skip_if_not_smaller`` and the file is no smaller than the
         best so far (it cannot win, whatever its decode). The record's ``margin`` is the largest
         of measured / target over the targets (<= 1 meets them), None when not decoded."""
-        enc = encode(motion, settings, positions=positions, full_model=fits.get(("model", settings.form)))
-        if ("model", settings.form) not in fits:
+        if shared_model is not None:
+            enc = encode(motion, settings, positions=positions, shared_model=shared_model.with_form(settings.form))
+        else:
+            enc = encode(motion, settings, positions=positions, full_model=fits.get(("model", settings.form)))
+        if shared_model is None and ("model", settings.form) not in fits:
             split_joints = enc.model.joints
             fits[("model", settings.form)] = PoseModel.fit(motion, k=None, form=settings.form, joints=split_joints)
-        record = {"index": len(trials) + 1, "representation": "pga", "settings": settings, "bytes": len(enc.data),
+        size = len(enc.data) - enc.shared_bytes  # what the file costs where its model is shared
+        record = {"index": len(trials) + 1, "representation": "pga", "settings": settings, "bytes": size,
                   "decoded": False, "distortion": None, "end_max_cm": None, "max_cm": None, "margin": None, "ok": None}
         nonlocal best
-        if not (skip_if_not_smaller and best is not None and len(enc.data) >= best[0]):
+        if not (skip_if_not_smaller and best is not None and size >= best[0]):
             dec = decode(enc.data)
             b = np.asarray(motion_global_positions(dec.motion))
             d = metrics.distortion(positions, b)
@@ -105,8 +112,8 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
             all_max = float(errors.max() * cm)
             m = margin(d, end_max, all_max)
             record.update(decoded=True, distortion=d, end_max_cm=end_max, max_cm=all_max, margin=m, ok=m <= 1)
-            if record["ok"] and (best is None or len(enc.data) < best[0]):
-                best = (len(enc.data), enc, d, end_max)
+            if record["ok"] and (best is None or size < best[0]):
+                best = (size, enc, d, end_max)
         trials.append(record)
         return record
 
@@ -128,7 +135,10 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
         ["merged", "leaves"] if n_leaves >= 2 * len(skel.default_end_points()) else ["merged"])
     fallback = [] if "end_joints" in fixed else [p for p in ("leaves", "dense") if p not in presets]
     n_dof = 3 * (motion.skeleton.num_joints - 1)
-    k_list = [base.geodesics] if "geodesics" in fixed else _k_candidates(motion, positions, n_dof, target_distortion)
+    if shared_model is not None:
+        n_dof = min(n_dof, shared_model.k)
+    k_list = [base.geodesics] if "geodesics" in fixed else _k_candidates(motion, positions, n_dof, target_distortion,
+                                                                          shared_model)
     while presets:
         preset = presets.pop(0)
         # k beyond the number of end-joint coordinates leaves the IK underdetermined: no gain
@@ -253,8 +263,10 @@ class ScaleSearch:
             self.slope = fit[0][1]
 
 
-def _k_candidates(motion: Motion, positions: np.ndarray, n_dof: int, target: float | None) -> list[int]:
-    """``K_CANDIDATES`` from the first whose PGA projection (true root, no IK) is within 1.3 x target."""
+def _k_candidates(motion: Motion, positions: np.ndarray, n_dof: int, target: float | None,
+                  model: PoseModel | None = None) -> list[int]:
+    """``K_CANDIDATES`` from the first whose PGA projection (true root, no IK) of the clip's own
+    model (or ``model``) is within 1.3 x target."""
     ks = [k for k in K_CANDIDATES if k <= n_dof] or [n_dof]
     if target is None:
         return ks
@@ -262,12 +274,13 @@ def _k_candidates(motion: Motion, positions: np.ndarray, n_dof: int, target: flo
 
     from .kinematics import Kinematics, global_positions
 
-    full = PoseModel.fit(motion)
+    full = PoseModel.fit(motion) if model is None else model
+    joints = list(full.joints)
     kin = Kinematics.from_skeleton(motion.skeleton)
     rotations = jnp.asarray(motion.rotations, jnp.float32)
     for i, k in enumerate(ks):
         model = full.truncate(k)
-        projected = rotations.at[:, 1:].set(model.project(rotations[:, 1:]))
+        projected = rotations.at[:, joints].set(model.project(rotations[:, joints]))
         d = metrics.distortion(positions, np.asarray(global_positions(kin, jnp.asarray(motion.root_positions, jnp.float32),
                                                                     projected)))
         if d <= 1.3 * target:

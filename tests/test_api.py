@@ -42,14 +42,15 @@ def test_a_target_runs_rate_control_with_the_fields_given_kept(walk, monkeypatch
 
     calls = []
 
-    def choose_settings(motion, target, end_bound, settings, fixed, max_error_cm=None, on_trial=None):
-        calls.append((target, end_bound, settings.geodesics, settings.drop_levels, set(fixed), max_error_cm))
-        return types.SimpleNamespace(encoded=types.SimpleNamespace(data=b"pga", representation="pga"), trials=[])
+    def choose_settings(motion, target, end_bound, settings, fixed, max_error_cm=None, on_trial=None, shared_model=None):
+        calls.append((target, end_bound, settings.geodesics, settings.drop_levels, set(fixed), max_error_cm, shared_model))
+        return types.SimpleNamespace(encoded=types.SimpleNamespace(data=b"pga", representation="pga", shared_bytes=0),
+                                     trials=[])
 
     monkeypatch.setattr(jaxmoc.api, "choose_settings", choose_settings)
     data = jaxmoc.compress(walk, SETTINGS, target_distortion=12.0, geodesics=10, drop_levels=2, representation="pga")
     assert data == b"pga"
-    assert calls == [(12.0, None, 10, 2, {"geodesics", "drop_levels"}, None)]
+    assert calls == [(12.0, None, 10, 2, {"geodesics", "drop_levels"}, None, None)]
 
 
 def test_evaluate_reports_the_round_trip(walk):
@@ -77,7 +78,8 @@ def test_auto_keeps_the_smaller_representation_that_meets_the_targets(walk, monk
     import types
 
     def candidate(size, kind):
-        return types.SimpleNamespace(encoded=types.SimpleNamespace(data=b"x" * size, representation=kind), trials=[])
+        return types.SimpleNamespace(encoded=types.SimpleNamespace(data=b"x" * size, representation=kind, shared_bytes=0),
+                                     trials=[])
 
     monkeypatch.setattr(jaxmoc.api, "choose_bound", lambda motion, **targets: candidate(sizes[0], "bounded"))
     monkeypatch.setattr(jaxmoc.api, "choose_settings", lambda *a, **k: candidate(sizes[1], "pga"))
@@ -92,7 +94,7 @@ def test_auto_keeps_what_one_search_found_when_the_other_cannot(walk, monkeypatc
 
     monkeypatch.setattr(jaxmoc.api, "choose_settings", refuse)
     monkeypatch.setattr(jaxmoc.api, "choose_bound", lambda motion, **targets: types.SimpleNamespace(
-        encoded=types.SimpleNamespace(data=b"b", representation="bounded"), trials=[]))
+        encoded=types.SimpleNamespace(data=b"b", representation="bounded", shared_bytes=0), trials=[]))
     assert encode_motion(walk, SETTINGS, target_distortion=1.0).representation == "bounded"
     monkeypatch.setattr(jaxmoc.api, "choose_bound", refuse)
     with pytest.raises(JaxmocError, match="no settings"):

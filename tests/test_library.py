@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import shutil
+import struct
+import zlib
 
 import numpy as np
 import pytest
@@ -13,7 +16,7 @@ import jaxmoc
 import jaxmoc.cli
 from jaxmoc.codec import CodecSettings
 from jaxmoc.errors import JmocFormatError
-from jaxmoc.library import Library, library_bytes
+from jaxmoc.library import _FOOTER, FOOTER_MAGIC, Library, library_bytes
 
 from helpers import data_file
 
@@ -171,19 +174,94 @@ CACHE = os.environ.get("JAXMOC_CACHE", str(ROOT / ".jax_cache"))
 SMALL = ["asfamc/07_02.amc", "asfamc/07_04.amc", "asfamc/07.asf", "asfamc/09_06.amc", "asfamc/09.asf"]
 
 
+#: The small packs share one pose model among their clips (two subjects' skeletons, one hierarchy),
+#: so that the fit's map-reduce runs on the workers too.
+SHARED = [*SETTINGS, "--pose-model", "shared"]
+
+
 @pytest.fixture(scope="module")
 def small(tmp_path_factory):
     """Three AMC clips and the library ``--workers 0`` makes of them (the reference bytes)."""
     root = copied(tmp_path_factory, "small", SMALL)
     reference = root / "reference.jmlib"
-    assert jaxmoc.cli.main(["pack", str(root / "clips"), "-o", str(reference), *SETTINGS, "--workers", "0", "-q"]) == 0
+    assert jaxmoc.cli.main(["pack", str(root / "clips"), "-o", str(reference), *SHARED, "--workers", "0", "-q"]) == 0
     return root, reference.read_bytes()
+
+
+def test_clips_of_one_hierarchy_share_one_pose_model(small, capsys):
+    root, reference = small
+    lib = Library(io.BytesIO(reference))
+    assert [lib.info(n).model for n in lib.names] == [0, 0, 0] and len(lib._models) == 1
+    assert len({lib.info(n).skeleton for n in lib.names}) == 2  # 07's skeleton and 09's: one model for both
+    for name in lib.names:
+        sections, meta = jaxmoc.codec.read_sections(lib.jmoc(name))
+        assert meta["model"]["shared"] and meta["model"]["stored_k"] == meta["model"]["k"] == 8  # cut to the k used
+    assert jaxmoc.cli.main(["ls", str(root / "reference.jmlib")]) == 0
+    table = capsys.readouterr().out
+    assert "pose model" in table.splitlines()[0] and table.count("shared 0") == 3
+
+
+def test_a_shared_clip_reads_its_bytes_its_skeleton_and_its_model_only(small):
+    _, reference = small
+    f = CountingFile(reference)
+    lib = Library(f)
+    info = lib.info("09_06")
+    f.reads.clear()
+    lib.jmoc("09_06")
+    skeleton, model = lib._skeletons[info.skeleton], lib._models[info.model]
+    assert sorted(f.reads) == sorted([(info.offset, info.offset + info.length), (skeleton[0], skeleton[0] + skeleton[1]),
+                                      (model[0], model[0] + model[1])])
+    # a corrupt model is refused by the clips it serves, by name
+    damaged = Library(io.BytesIO(corrupted(reference, model[0] + 20)))
+    with pytest.raises(JmocFormatError, match="the pose model of clip '07_02'"):
+        damaged.jmoc("07_02")
+
+
+def test_at_a_target_a_shared_model_is_kept_only_where_the_library_is_smaller(small, tmp_path):
+    """``pose_model="auto"`` encodes each clip both ways at the target and keeps, per clip, the
+    smaller in the library, and the family's model only if it pays for itself."""
+    from jaxmoc.bitstream import section_size
+    from jaxmoc.codec.header import MODEL_SECTION
+    from jaxmoc.io import find_asf
+    from jaxmoc.packing import PackJob, pack
+
+    root, _ = small
+    settings = CodecSettings(geodesics=12, drop_levels=3)
+    jobs = [PackJob(p.stem, str(p), str(find_asf(p)), settings, frozenset({"geodesics", "drop_levels"}), "pga",
+                    (6.0, None, None)) for p in sorted((root / "clips").glob("*.amc"))]
+    packed = pack(jobs, tmp_path / "auto.jmlib", pose_model="auto")
+    lib = Library(tmp_path / "auto.jmlib")
+    users = [n for n in lib.names if lib.info(n).model is not None]
+    for name in lib.names:
+        data = lib.jmoc(name)
+        if name in users:  # the clip less its shared model is smaller than its own file
+            assert len(data) - section_size(data, MODEL_SECTION) < packed["own_bytes"][name]
+        else:
+            assert len(data) == packed["own_bytes"][name]
+        original = jaxmoc.load(next((root / "clips").glob(f"{name}.amc")))
+        d = jaxmoc.metrics.distortion(np.asarray(jaxmoc.kinematics.motion_global_positions(original), np.float64),
+                                      np.asarray(jaxmoc.kinematics.motion_global_positions(lib[name]), np.float64))
+        assert d <= 6.0, (name, d)  # the target, on the decode from the library
+    assert users, "on these short clips the family's model wins (measured: 5474 bytes against 7503)"
+    saved = sum(packed["own_bytes"][n] - (len(lib.jmoc(n)) - section_size(lib.jmoc(n), MODEL_SECTION)) for n in users)
+    assert saved > lib._models[0][1] and packed["model_saved"] > 0  # the kept model saves more than it costs
+
+
+def test_a_library_without_shared_models_is_version_1_as_before(packed, small):
+    """Readers from before shared models read every library that has none: it is written as version 1."""
+    data = packed.read_bytes()
+    offset, length, _, _ = _FOOTER.unpack(data[-_FOOTER.size:])
+    index = json.loads(zlib.decompress(data[offset:offset + length]))
+    assert data[8:10] == struct.pack("<H", 1) and index["format"] == 1 and "models" not in index
+    assert all("model" not in c for c in index["clips"])
+    _, with_models = small
+    assert with_models[8:10] == struct.pack("<H", 2)
 
 
 def test_two_local_dask_workers_write_the_same_library(small, tmp_path, capsys):
     root, reference = small
     lib = tmp_path / "two.jmlib"
-    assert jaxmoc.cli.main(["pack", str(root / "clips"), "-o", str(lib), *SETTINGS, "--workers", "2", "-q"]) == 0
+    assert jaxmoc.cli.main(["pack", str(root / "clips"), "-o", str(lib), *SHARED, "--workers", "2", "-q"]) == 0
     assert "2 workers" in capsys.readouterr().out
     assert lib.read_bytes() == reference
     assert not (tmp_path / "two.jmlib.parts").exists()  # the parts are gone once the library is written
@@ -207,7 +285,7 @@ def test_a_scheduler_and_a_worker_started_apart_pack_through_scheduler(small, tm
                                "--no-dashboard"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         lib = tmp_path / "remote.jmlib"
-        assert jaxmoc.cli.main(["pack", str(root / "clips"), "-o", str(lib), *SETTINGS, "--scheduler", address, "-q"]) == 0
+        assert jaxmoc.cli.main(["pack", str(root / "clips"), "-o", str(lib), *SHARED, "--scheduler", address, "-q"]) == 0
         assert f"on {address}" in capsys.readouterr().out
         assert lib.read_bytes() == reference
     finally:
@@ -224,7 +302,7 @@ def test_a_killed_pack_resumes_and_writes_the_same_library(small, tmp_path, caps
     root, reference = small
     lib = tmp_path / "resumed.jmlib"
     parts = tmp_path / "resumed.jmlib.parts"
-    command = [sys.executable, "-m", "jaxmoc", "pack", str(root / "clips"), "-o", str(lib), *SETTINGS, "--workers", "0", "-q"]
+    command = [sys.executable, "-m", "jaxmoc", "pack", str(root / "clips"), "-o", str(lib), *SHARED, "--workers", "0", "-q"]
     process = subprocess.Popen(command, env=dict(os.environ, JAXMOC_CACHE=CACHE), stdout=subprocess.DEVNULL,
                                stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 120
@@ -234,7 +312,7 @@ def test_a_killed_pack_resumes_and_writes_the_same_library(small, tmp_path, caps
     process.wait()
     finished = sorted(p.stem for p in parts.glob("*.key"))
     assert not lib.exists() and 1 <= len(finished) < 3, finished
-    assert jaxmoc.cli.main(["pack", str(root / "clips"), "-o", str(lib), *SETTINGS, "--workers", "0", "-q"]) == 0
+    assert jaxmoc.cli.main(["pack", str(root / "clips"), "-o", str(lib), *SHARED, "--workers", "0", "-q"]) == 0
     assert f"{len(finished)} resumed" in capsys.readouterr().out
     assert lib.read_bytes() == reference and not parts.exists()
 
@@ -246,7 +324,7 @@ def test_a_part_made_with_other_settings_is_redone(small, tmp_path, capsys):
     parts.mkdir()
     (parts / "07_02.jmoc").write_bytes(b"not what these settings make")
     (parts / "07_02.key").write_text("another job")
-    assert jaxmoc.cli.main(["pack", str(root / "clips"), "-o", str(lib), *SETTINGS, "--workers", "0", "-q"]) == 0
+    assert jaxmoc.cli.main(["pack", str(root / "clips"), "-o", str(lib), *SHARED, "--workers", "0", "-q"]) == 0
     assert "resumed" not in capsys.readouterr().out
     assert lib.read_bytes() == reference
 
@@ -264,11 +342,6 @@ def test_a_part_key_is_the_same_in_every_process(small):
 
 def with_index(data: bytes, change) -> bytes:
     """The library with its index changed by ``change(index)`` and a footer that vouches for it."""
-    import hashlib
-    import zlib
-
-    from jaxmoc.library import _FOOTER, FOOTER_MAGIC
-
     offset, length, _, _ = _FOOTER.unpack(data[-_FOOTER.size:])
     index = json.loads(zlib.decompress(data[offset:offset + length]))
     change(index)
@@ -300,7 +373,7 @@ def test_a_crafted_index_is_refused_before_any_clip_is_read(packed, change, mess
 
 def test_a_crafted_skeleton_position_is_refused_on_read(packed):
     lib = Library(io.BytesIO(with_index(packed.read_bytes(), set_first("skeleton_at", 9))))
-    with pytest.raises(JmocFormatError, match="puts the skeleton at section 9"):
+    with pytest.raises(JmocFormatError, match="puts its SKEL section at 9"):
         lib.jmoc(lib.names[0])
 
 

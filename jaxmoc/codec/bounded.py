@@ -414,6 +414,8 @@ class BoundedEncoded:
     scale: float
     trials: list
     encode_s: float
+    #: bytes a library shares with other clips: none (see :attr:`jaxmoc.codec.Encoded.shared_bytes`)
+    shared_bytes = 0
 
     @property
     def representation(self) -> str:

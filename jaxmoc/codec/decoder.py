@@ -22,7 +22,7 @@ from ..pga import PoseModel
 from ..pyramid import from_codes, synthesize
 from ..skeleton import Motion, Skeleton
 from .bounded import check_frames, motion_of, read_bounded
-from .header import read_sections, read_skeleton, require
+from .header import MODEL_SECTION, check_active, read_model_section, read_sections, read_skeleton, require
 from .layout import Layout
 from .model import ModelCodes, dequantize_model
 
@@ -118,16 +118,21 @@ def _read_pga(sections: dict, meta: dict, path) -> Stored:
     require(all(0 < a < j_count for a in animated), path, meta_offset, "animated joint out of range")
     active = np.asarray(mm["active"], np.int64)
     n = len(joints)
-    require(active.size <= n and (active.size == 0 or (active.min() >= 0 and active.max() < n)), path, meta_offset,
-            "active joints out of range")
+    check_active(active, n, path, meta_offset)
 
-    layout = Layout.of(frames, int(tr["levels"]), int(tr["drop"]), n, int(mm["k"]), active.size, len(chain),
-                       len(animated), len(end_points))
+    shared = bool(mm.get("shared"))
+    k = int(mm["k"])
+    # a shared model's codes are in its own section: the code section holds the tracks alone
+    layout = Layout.of(frames, int(tr["levels"]), int(tr["drop"]), 0 if shared else n, 0 if shared else k,
+                       0 if shared else active.size, len(chain), len(animated), len(end_points))
     expected = layout.count()
     code_raw, code_offset = sections[b"CODE"]
     require(expected <= len(code_raw), path, code_offset,
             f"code section holds fewer than the {expected} integers the header implies")
     mean_codes, geo_codes, track_codes = layout.unflatten(decode_varints(code_raw, expected, path, code_offset))
+    if shared:
+        _, codes = read_model_section(*sections[MODEL_SECTION], path)
+        mean_codes, geo_codes = codes.mean, codes.geodesics[:k]
     model = dequantize_model(ModelCodes(mean_codes, active, geo_codes, np.asarray(mm["variances"], np.float32)),
                              joints, mm["form"], mm["model_step"], mm["mean_step_deg"])
 
@@ -234,7 +239,8 @@ def describe(data: bytes, path=None) -> str:
         lines += [
             "  coding      PGA pose model and end-joint trajectories, decoded by IK",
             f"  skeleton    {meta['format']}, {len(mm['joints']) + len(tr['chain'])} joints, unit {meta['cm_per_unit']:.4g} cm",
-            f"  pose model  k = {mm['k']} ({mm['form']} form), {len(mm['active'])} of {len(mm['joints'])} joints move",
+            f"  pose model  k = {mm['k']} ({mm['form']} form), {len(mm['active'])} of {len(mm['joints'])} joints move"
+            + (f" in the shared model (its section holds {mm['stored_k']} geodesics)" if mm.get("shared") else ""),
             f"  tracks      {len(tr['end_points'])} end joints, root chain of {len(tr['chain'])}, "
             f"{tr['levels']} pyramid levels, {tr['drop']} dropped",
         ]

@@ -18,13 +18,14 @@ import time
 
 import numpy as np
 
-from ..bitstream import encode_varints, pack
+from ..bitstream import encode_varints, pack, section_size
 from ..pga import PoseModel
 from ..pyramid import analyze, max_levels
 from ..skeleton import Motion
-from .header import check_limits, skeleton_text
+from .header import MODEL_SECTION, check_limits, model_section, skeleton_text
 from .layout import Layout, default_levels, split_motion
-from .model import quantize_model
+from ..errors import InvalidSettingsError
+from .model import model_fields, quantize_model
 from .settings import CodecSettings
 
 __all__ = ["Encoded", "encode"]
@@ -40,6 +41,9 @@ class Encoded:
     end_points: tuple[int, ...]
     encode_s: float
     section_bytes: dict
+    #: bytes of the file (a ``MODL`` section, its framing included) that a library stores once
+    #: for every clip sharing them: the clip's own cost there is ``len(data) - shared_bytes``
+    shared_bytes: int = 0
 
     @property
     def representation(self) -> str:
@@ -52,11 +56,17 @@ class Encoded:
                 f"{s.position_step_cm:.2f} cm / {s.rotation_step_deg:.2f} deg")
 
 
-def encode(motion: Motion, settings: CodecSettings = CodecSettings(), *, positions=None, full_model=None) -> Encoded:
+def encode(motion: Motion, settings: CodecSettings = CodecSettings(), *, positions=None, full_model=None,
+           shared_model: PoseModel | None = None) -> Encoded:
     """Compress a motion with explicit settings (see :func:`jaxmoc.compress` for the usual entry point).
 
     ``positions`` (global positions ``(T, M, 3)``) and ``full_model`` (a PGA fit with at least
     ``k`` geodesics and the same joints) may be passed to save recomputing them across calls.
+
+    ``shared_model``, a model of the same joints fitted elsewhere (a library's, see
+    :mod:`jaxmoc.packing`) with at least ``k`` geodesics, is used instead of the clip's own and
+    written whole, all its geodesics, in a ``MODL`` section (format version 3) that is the same
+    in every file using it; the file uses its first ``k``.
     """
     start = time.perf_counter()
     s = motion.skeleton
@@ -68,16 +78,24 @@ def encode(motion: Motion, settings: CodecSettings = CodecSettings(), *, positio
         from ..kinematics import motion_global_positions
 
         positions = np.asarray(motion_global_positions(motion), np.float64)
-    if full_model is None or full_model.k < settings.geodesics:
+    if shared_model is not None:
+        if shared_model.joints != split.model_joints or shared_model.k < settings.geodesics:
+            raise InvalidSettingsError(f"the shared pose model covers joints {shared_model.joints[:3]}... with "
+                                       f"{shared_model.k} geodesics; this clip needs its joints {split.model_joints[:3]}... "
+                                       f"and k = {settings.geodesics}: fit the model on clips of this skeleton")
+        full_model = shared_model
+    elif full_model is None or full_model.k < settings.geodesics:
         full_model = PoseModel.fit(motion, k=settings.geodesics, form=settings.form, joints=split.model_joints)
     model = full_model.truncate(settings.geodesics).with_form(settings.form)
     model_codes = quantize_model(model, settings.model_step, settings.mean_step_deg)
+    shared_codes = None if shared_model is None else quantize_model(shared_model, settings.model_step, settings.mean_step_deg)
 
     levels = default_levels(frames) if settings.levels is None else settings.levels
     levels = min(levels, max_levels(frames))
     drop = min(settings.drop_levels, levels)
-    layout = Layout.of(frames, levels, drop, len(split.model_joints), model.k, model_codes.active.size,
-                       len(split.chain), len(split.animated), len(end_points))
+    own = shared_codes is None  # the model's codes head the code section; a shared model has its own
+    layout = Layout.of(frames, levels, drop, len(split.model_joints) if own else 0, model.k if own else 0,
+                       model_codes.active.size if own else 0, len(split.chain), len(split.animated), len(end_points))
     steps = settings.track_steps(s.cm_per_unit)
     samples = {  # (tracks, T, D) per group of the layout
         "root": motion.root_positions[None],
@@ -93,15 +111,17 @@ def encode(motion: Motion, settings: CodecSettings = CodecSettings(), *, positio
             _, codes = analyze(np.asarray(track, np.float64), levels, group.space, drop=drop, coarse_step=step,
                                detail_step=step)
             track_codes.append(codes)
-    codes = layout.flatten(model_codes.mean, model_codes.geodesics, track_codes)
+    codes = (layout.flatten(model_codes.mean, model_codes.geodesics, track_codes) if own
+             else layout.flatten(np.zeros(0, np.int64), np.zeros(0, np.int64), track_codes))
+    model_meta = {"k": model.k, "form": settings.form}
+    model_meta.update(model_fields(model_codes, split.model_joints, settings.model_step, settings.mean_step_deg) if own
+                      else {"shared": True})
     meta = {
         "frames": frames,
         "frame_time": motion.frame_time,
         "cm_per_unit": s.cm_per_unit,
         "format": s.source_format,
-        "model": {"k": model.k, "form": settings.form, "joints": list(split.model_joints),
-                  "active": model_codes.active.tolist(), "model_step": settings.model_step,
-                  "mean_step_deg": settings.mean_step_deg, "variances": model_codes.variances.tolist()},
+        "model": model_meta,
         "tracks": {"levels": levels, "drop": drop, "steps": steps, "chain": list(split.chain),
                    "animated": list(split.animated), "end_points": list(end_points),
                    "translations": motion.joint_translations is not None},
@@ -109,5 +129,9 @@ def encode(motion: Motion, settings: CodecSettings = CodecSettings(), *, positio
     }
     sections = [(b"META", json.dumps(meta, separators=(",", ":")).encode()),
                 (b"SKEL", skeleton_text(split.skeleton).encode()), (b"CODE", encode_varints(codes))]
-    data = pack(sections)
-    return Encoded(data, settings, model, end_points, time.perf_counter() - start, {"total": len(data)})
+    if not own:
+        sections.insert(2, (MODEL_SECTION, model_section(shared_codes, split.model_joints, settings.model_step,
+                                                         settings.mean_step_deg)))
+    data = pack(sections, 1 if own else 3)
+    shared_bytes = 0 if own else section_size(data, MODEL_SECTION)
+    return Encoded(data, settings, model, end_points, time.perf_counter() - start, {"total": len(data)}, shared_bytes)

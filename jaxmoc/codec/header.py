@@ -1,5 +1,12 @@
-"""The ``META`` and ``SKEL`` sections: the header's JSON (validated before anything is allocated)
-and the skeleton as text."""
+"""The ``META``, ``SKEL`` and ``MODL`` sections: the header's JSON (validated before anything is
+allocated), the skeleton as text, and a pose model in a section of its own.
+
+``MODL`` (format version 3): a JSON header (``k``, the geodesics stored, and
+:func:`~jaxmoc.codec.model.model_fields`), a NUL byte, then the mean's and the geodesics' codes as
+varints. The section is the same bytes in every file using the model, so a library stores it once
+(:mod:`jaxmoc.library`); a file using it says ``{"k", "form", "shared": true}`` in its header and
+uses the section's first ``k`` geodesics.
+"""
 
 from __future__ import annotations
 
@@ -13,7 +20,9 @@ from ..io.bvh import format_hierarchy, parse_hierarchy
 from ..pyramid import max_levels
 from ..skeleton import Skeleton
 
-__all__ = ["LIMITS", "MAX_COORDINATE", "check_limits", "SECTIONS", "REPRESENTATIONS", "require", "read_meta", "skeleton_text", "parse_skeleton_text", "read_skeleton", "read_sections"]
+__all__ = ["LIMITS", "MAX_COORDINATE", "check_limits", "SECTIONS", "REPRESENTATIONS", "require", "read_meta", "skeleton_text",
+           "parse_skeleton_text", "read_skeleton", "read_sections", "MODEL_SECTION", "model_section", "read_model_section",
+           "truncated_model_section", "check_active"]
 
 #: Caps a reader checks before allocating anything.
 LIMITS = {"frames": 10_000_000, "joints": 2_000, "end_points": 500, "geodesics": 6_000, "levels": 30}
@@ -21,6 +30,12 @@ LIMITS = {"frames": 10_000_000, "joints": 2_000, "end_points": 500, "geodesics":
 SECTIONS = (b"META", b"SKEL", b"CODE")
 #: What a version-2 header may name as its representation.
 REPRESENTATIONS = ("pga", "bounded")
+#: The tag of a pose model kept in a section of its own (format version 3).
+MODEL_SECTION = b"MODL"
+#: All a header says of a shared model: the rest is the section's.
+SHARED_MODEL_KEYS = {"k", "form", "shared"}
+#: What a malformed JSON text may raise while it is read.
+_JSON_ERRORS = (ValueError, KeyError, TypeError, UnicodeDecodeError, AttributeError, OverflowError, RecursionError)
 
 
 #: Largest magnitude of a coordinate (file units) that the encoders accept: no motion capture is
@@ -70,7 +85,7 @@ def read_meta(sections: dict, path, version: int = 1) -> dict:
         ft = float(meta["frame_time"])
         cm = float(meta["cm_per_unit"])
         representation = meta.setdefault("representation", "pga") if version >= 2 else "pga"
-    except (ValueError, KeyError, TypeError, UnicodeDecodeError, AttributeError, OverflowError) as e:
+    except _JSON_ERRORS as e:
         raise JmocFormatError(path, offset, f"header is malformed ({e.__class__.__name__}: {e})") from None
     if version < 2 and "representation" in meta:
         raise JmocFormatError(path, offset, "a version-1 header names a representation")
@@ -81,8 +96,88 @@ def read_meta(sections: dict, path, version: int = 1) -> dict:
     require(meta.get("format") in ("bvh", "asf"), path, offset, "unknown skeleton format")
     meta["frames"], meta["frame_time"], meta["cm_per_unit"] = frames, ft, cm  # checked numbers, not strings
     if representation == "pga":
+        if meta.get("model", {}).get("shared") if isinstance(meta.get("model"), dict) else False:
+            _merge_model_section(meta, sections, path, offset, version)
         _check_pga_meta(meta, path, offset)
     return meta
+
+
+def _merge_model_section(meta: dict, sections: dict, path, offset: int, version: int) -> None:
+    """Complete the header of a file whose pose model sits in its ``MODL`` section: the section's
+    joints, steps and first ``k`` variances join ``meta["model"]`` (``stored_k``: the section's ``k``)."""
+    model = meta["model"]
+    require(version >= 3, path, offset, f"a version-{version} header names a shared pose model")
+    require(set(model) <= SHARED_MODEL_KEYS, path, offset,
+            f"a shared model's header holds {sorted(set(model) - SHARED_MODEL_KEYS)}: only the model section may")
+    require(MODEL_SECTION in sections, path, None, "section MODL is missing")
+    head, _ = read_model_section(*sections[MODEL_SECTION], path)
+    try:
+        k = int(model["k"])
+    except (ValueError, KeyError, TypeError, OverflowError) as e:
+        raise JmocFormatError(path, offset, f"header is malformed ({e.__class__.__name__}: {e})") from None
+    require(1 <= k <= head["k"], path, offset, f"the header's k = {k} is not within the model section's {head['k']}")
+    meta["model"] = {**head, "form": model.get("form"), "shared": True, "k": k, "stored_k": head["k"],
+                     "variances": head["variances"][:k]}
+
+
+def check_active(active: np.ndarray, n: int, path, offset: int) -> None:
+    """Refuse ``active`` model positions that are not distinct-looking indices among ``n`` joints."""
+    require(active.ndim == 1 and active.size <= n and (active.size == 0 or (active.min() >= 0 and active.max() < n)),
+            path, offset, "active joints out of range")
+
+
+def model_section(codes, joints: tuple[int, ...], model_step: float, mean_step_deg: float) -> bytes:
+    """The ``MODL`` payload of a quantized model (:class:`~jaxmoc.codec.model.ModelCodes`) of ``joints``."""
+    import json
+
+    from ..bitstream import encode_varints
+    from .model import model_fields
+
+    head = {"k": len(codes.variances), **model_fields(codes, joints, model_step, mean_step_deg)}
+    return (json.dumps(head, separators=(",", ":")).encode() + b"\0"
+            + encode_varints(np.concatenate([codes.mean.reshape(-1), codes.geodesics.reshape(-1)])))
+
+
+def read_model_section(payload: bytes, offset: int, path):
+    """``(header, codes)`` of a ``MODL`` payload found at byte ``offset``, validated: the header's
+    counts within the caps before the codes are read, every code present."""
+    import json
+
+    from ..bitstream import decode_varints
+    from .model import ModelCodes
+
+    split = payload.find(b"\0")
+    require(split >= 0, path, offset, "the model section has no header")
+    try:
+        head = json.loads(payload[:split].decode())
+        k, joints, active = int(head["k"]), [int(j) for j in head["joints"]], np.asarray(head["active"], np.int64)
+        steps = float(head["model_step"]), float(head["mean_step_deg"])
+        variances = np.asarray(head["variances"], np.float32)
+    except _JSON_ERRORS as e:
+        raise JmocFormatError(path, offset, f"the model section's header is malformed ({e.__class__.__name__}: {e})") from None
+    n = len(joints)
+    require(1 <= k <= LIMITS["geodesics"] and 1 <= n <= LIMITS["joints"], path, offset, "absurd model size")
+    require(variances.shape == (k,) and np.all(np.isfinite(variances)), path, offset, "variance count does not match k")
+    require(all(math.isfinite(x) and x > 0 for x in steps), path, offset, "bad model quantization steps")
+    check_active(active, n, path, offset)
+    head.update(k=k, joints=joints, model_step=steps[0], mean_step_deg=steps[1])
+    values = decode_varints(payload[split + 1:], n * 3 + k * active.size * 3, path, offset + split + 1)
+    return head, ModelCodes(values[:n * 3].reshape(n, 3), active, values[n * 3:].reshape(k, active.size, 3), variances)
+
+
+def truncated_model_section(payload: bytes, k: int) -> bytes:
+    """The ``MODL`` payload of the model's first ``k`` geodesics: what :func:`model_section`
+    makes of the model truncated before quantization (a joint is active where a kept code is not
+    zero), so that a file using ``k`` or fewer decodes exactly as before."""
+    from .model import ModelCodes
+
+    head, codes = read_model_section(payload, 0, None)
+    geodesics = np.zeros((head["k"], len(head["joints"]), 3), np.int64)
+    geodesics[:, codes.active] = codes.geodesics
+    geodesics = geodesics[:k]
+    active = np.nonzero(np.abs(geodesics).max(axis=(0, 2)) > 0)[0]
+    return model_section(ModelCodes(codes.mean, active, geodesics[:, active], codes.variances[:k]), head["joints"],
+                         head["model_step"], head["mean_step_deg"])
 
 
 def read_sections(data: bytes, path=None) -> tuple[dict, dict]:

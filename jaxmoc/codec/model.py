@@ -1,5 +1,9 @@
 """The pose model as integers: the mean as quantized rotation vectors, the geodesics' entries on a
-uniform step, and only the joints whose geodesic entries do not all quantize to zero."""
+uniform step, and only the joints whose geodesic entries do not all quantize to zero.
+
+A file's model codes head its ``CODE`` section, or (format version 3) fill a ``MODL`` section of
+their own (:mod:`jaxmoc.codec.header`), which the clips of one hierarchy in a library share.
+"""
 
 from __future__ import annotations
 
@@ -12,7 +16,7 @@ import numpy as np
 from .. import quaternions as quat
 from ..pga import PoseModel
 
-__all__ = ["ModelCodes", "quantize_model", "dequantize_model"]
+__all__ = ["ModelCodes", "quantize_model", "dequantize_model", "model_fields"]
 
 
 @dataclasses.dataclass
@@ -51,3 +55,11 @@ def dequantize_model(codes: ModelCodes, joints: tuple[int, ...], form: str, mode
     variances = np.asarray(codes.variances, np.float32)
     return PoseModel(jnp.asarray(mean, jnp.float32), jnp.asarray(geo, jnp.float32), jnp.asarray(variances, jnp.float32),
                      jnp.asarray(np.sum(variances), jnp.float32), tuple(joints), form)
+
+
+
+def model_fields(codes: ModelCodes, joints: tuple[int, ...], model_step: float, mean_step_deg: float) -> dict:
+    """What a header says of a quantized model besides ``k`` and ``form``: the ``joints`` it
+    covers, the ``active`` ones, the steps and the variances (in the order files hold them)."""
+    return {"joints": [int(j) for j in joints], "active": codes.active.tolist(), "model_step": model_step,
+            "mean_step_deg": mean_step_deg, "variances": codes.variances.tolist()}
