@@ -94,7 +94,8 @@ def compress_job(job: PackJob, cache: str | None = None, shared_model=None, own:
 
     The shared-model file is searched in ``shared_representation`` (default the job's): a pack
     that also makes the clip's own file asks for ``"pga"`` alone, the other representations being
-    searched for the first, and gets None where PGA/IK cannot meet the targets."""
+    searched for the first. Where no file with the shared model meets the targets, it is None,
+    and the clip's own file is made even if ``own`` is false."""
     from .api import encode_motion
     from .io import load
 
@@ -113,12 +114,10 @@ def compress_job(job: PackJob, cache: str | None = None, shared_model=None, own:
     first = encoded(None, job.representation) if own else None
     if shared_model is None:
         return first, None
-    if shared_representation in (None, job.representation):
-        return first, encoded(shared_model, job.representation)
     try:
-        return first, encoded(shared_model, shared_representation)
-    except JaxmocError:  # no such file meets the targets: the clip's own file stands
-        return first, None
+        return first, encoded(shared_model, shared_representation or job.representation)
+    except JaxmocError:  # the family's model cannot meet the targets on this clip: its own file stands
+        return (first if own else encoded(None, job.representation)), None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -306,8 +305,9 @@ def _cluster(workers: int | None, scheduler: str | None):
             return Client(scheduler, timeout=10), None
         except (OSError, TimeoutError, ValueError) as e:
             raise JaxmocError(f"cannot reach the Dask scheduler at {scheduler}: {e}") from None
+    # Dask's own logs stay quiet: a failed task reaches the user once, as jaxmoc's one line
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=logging.ERROR)
+                           silence_logs=logging.CRITICAL)
     try:
         return Client(cluster), cluster
     except BaseException:
@@ -432,10 +432,12 @@ def pack(jobs: list[PackJob], library, *, workers: int = 0, scheduler: str | Non
         done: dict[str, list] = {}
         missing: dict[str, list[bool]] = {}
         for job in jobs:
-            found = [_finished(folder, job.name + suffix, key) if want else (True, None)
-                     for want, suffix, key in zip(wanted[job.name], _PART_SUFFIXES, keys[job.name])]
-            done[job.name] = [data for _, data in found]
-            missing[job.name] = [not ok for ok, _ in found]
+            done[job.name], missing[job.name] = [], []
+            for want, suffix, key in zip(wanted[job.name], _PART_SUFFIXES, keys[job.name]):
+                # read back even where not wanted: an own file made where the shared model failed
+                ok, data = _finished(folder, job.name + suffix, key)
+                done[job.name].append(data)
+                missing[job.name].append(want and not ok)
         todo = [job for job in jobs if any(missing[job.name])]
         resumed = len(jobs) - len(todo)
         if on_clip is not None:
@@ -447,7 +449,7 @@ def pack(jobs: list[PackJob], library, *, workers: int = 0, scheduler: str | Non
         for i, part in run.completed(compress_job, todo, calls):
             job = todo[i]
             for v, (make, suffix, key) in enumerate(zip(missing[job.name], _PART_SUFFIXES, keys[job.name])):
-                if make:
+                if make or part[v] is not None:  # an own file made where the shared model failed is kept too
                     _save_part(folder, job.name + suffix, key, part[v])
                     done[job.name][v] = part[v]
             if on_clip is not None:

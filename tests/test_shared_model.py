@@ -133,3 +133,21 @@ def test_a_damaged_model_section_is_refused_with_its_offset(own_and_shared, dama
     _, as_shared = own_and_shared
     with pytest.raises(JmocFormatError, match=message):
         decode(damage(as_shared.data))
+
+
+def test_a_clip_the_shared_model_cannot_serve_keeps_its_own(clips, shared):
+    """Where no file with the family's model meets the target, the clip's own model is used, even
+    when only the shared one was asked for (``pose_model="shared"``)."""
+    from jaxmoc.kinematics import motion_global_positions
+    from jaxmoc.metrics import distortion
+    from jaxmoc.packing import compress_job
+
+    useless = PoseModel(shared.mean, shared.geodesics * 0, shared.variances, shared.total_variance, shared.joints)
+    amc, asf = CLIPS[1]
+    fixed = frozenset({"geodesics", "drop_levels", "end_joints"})
+    job = PackJob("run", str(data_file(amc)), str(data_file(asf)), SETTINGS, fixed, "pga", (6.0, None, None))
+    own, with_shared = compress_job(job, None, useless, own=False)
+    assert with_shared is None and MODEL_SECTION not in unpack(own)
+    d = distortion(np.asarray(motion_global_positions(clips[1]), np.float64),
+                   np.asarray(motion_global_positions(decode(own).motion), np.float64))
+    assert d <= 6.0
