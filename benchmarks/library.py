@@ -99,6 +99,7 @@ def main() -> None:
     from jaxmoc.library import Library
 
     from jaxmoc.cache import cache_dir
+    from jaxmoc.errors import JaxmocError
     from jaxmoc.io import find_asf
     from jaxmoc.packing import PackJob, pack
 
@@ -115,8 +116,16 @@ def main() -> None:
             path = tmp / f"target-{representation}.jmlib"
             jobs = [PackJob(p.stem, str(p), str(find_asf(p)) if p.suffix.lower() == ".amc" else None,
                             representation=representation, targets=(TARGET, None, None)) for p in sources]
+            left_out = []
             start = time.perf_counter()
-            packed = pack(jobs, path, workers=2, cache=str(Path(cache_dir()).resolve()))
+            while True:  # PGA/IK alone cannot meet the target on every clip: those are left out, and said
+                try:
+                    packed = pack(jobs, path, workers=2, cache=str(Path(cache_dir()).resolve()))
+                    break
+                except JaxmocError as e:
+                    failed = next(job for job in jobs if job.source in str(e))
+                    left_out.append({"clip": failed.name, "why": str(e).split(": ", 1)[-1]})
+                    jobs = [job for job in jobs if job is not failed]  # finished parts are resumed
             wall = time.perf_counter() - start
             lib = Library(path)
             share = shares(lib)
@@ -143,7 +152,9 @@ def main() -> None:
                 "target_distortion": TARGET, "wall_s": wall, "fit_s": packed["fit_s"], "single_bytes": packed["single_bytes"],
                 "library_bytes": packed["bytes"], "models": len(lib._models),
                 "model_blob_bytes": [n for _, n, _ in lib._models], "model_saved": packed["model_saved"],
-                "worst_distortion": max(c["distortion"] for c in clips), "families": groups, "clips": clips}
+                "worst_distortion": max(c["distortion"] for c in clips), "families": groups, "clips": clips,
+                "left_out": left_out}
+            (RESULTS / "library.json").write_text(json.dumps(result, indent=1, default=float) + "\n")  # so far
             if representation == "auto":
                 window_lib = path
             lib.close()
@@ -212,6 +223,9 @@ def write_markdown(result: dict) -> None:
                   f"({', '.join(f'{b:,}' for b in t['model_blob_bytes']) or 'none'} bytes)"
                   + (f", saving {t['model_saved']:,} bytes net." if t["models"] else "."),
                   f"- Every clip decoded from the library meets the target: worst d = {t['worst_distortion']:.2f}.",
+                  *([f"- Left out, PGA/IK meeting the target on no setting tried: "
+                     + ", ".join(f"{c['clip']} ({c['why'].split('(')[-1].rstrip(')')})" for c in t["left_out"]) + "."]
+                    if t.get("left_out") else []),
                   f"- Wall time {t['wall_s']:.0f} s ({60 * n / t['wall_s']:.1f} clips a minute), of which the model fit "
                   f"{t['fit_s']:.1f} s: every clip of a family is rate-controlled twice, with its own model and with "
                   "the family's.", "",

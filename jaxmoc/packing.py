@@ -227,15 +227,22 @@ class _Runner:
         return [self.client.submit(fn, *args, pure=False, key=key) for *args, key in zip(*iterables, keys)]
 
     def keep(self, fn, jobs: list[PackJob]) -> list:
-        """``fn(job)`` for every job, left where it ran."""
+        """``fn(job)`` for every job, left where it ran (a worker's failure surfaces in the next
+        :meth:`map` over these)."""
         if self._where is None:
-            return [fn(job) for job in jobs]
+            return self.map(fn, jobs, jobs)
         return self._submit(fn, jobs, jobs)
 
     def map(self, fn, jobs: list[PackJob], *iterables) -> list:
         """``[fn(*args) ...]`` for the argument lists ``iterables``, one call per job, in order."""
         if self._where is None:
-            return [fn(*args) for args in zip(*iterables)]
+            out = []
+            for job, args in zip(jobs, zip(*iterables)):
+                try:
+                    out.append(fn(*args))
+                except JaxmocError as e:
+                    raise _named(e, job) from None
+            return out
         return [_result(future, job) for future, job in zip(self._submit(fn, jobs, *iterables), jobs)]
 
     def completed(self, fn, jobs: list[PackJob], calls: list[tuple]):
@@ -244,7 +251,11 @@ class _Runner:
             return
         if self._where is None:
             for i, call in enumerate(calls):
-                yield i, fn(*call)
+                try:
+                    result = fn(*call)
+                except JaxmocError as e:
+                    raise _named(e, jobs[i]) from None
+                yield i, result
             return
         from distributed import as_completed
 
@@ -316,13 +327,22 @@ def _cluster(workers: int | None, scheduler: str | None):
 
 
 def _result(future, job: PackJob):
-    """A worker's result; its failure as one line naming the clip's file (a jaxmoc error is itself)."""
+    """A worker's result; its failure as one line naming the clip's file (see :func:`_named`)."""
     try:
         return future.result()
-    except JaxmocError:
-        raise
     except Exception as e:
-        raise JaxmocError(f"{job.source}: {type(e).__name__}: {e}") from None
+        raise _named(e, job) from None
+
+
+def _named(error: Exception, job: PackJob) -> JaxmocError:
+    """A task's failure as one line that names the clip's file: a jaxmoc error that names it
+    already is itself; another has the file put first (its command-line wording too)."""
+    if isinstance(error, JaxmocError):
+        if job.source in str(error):
+            return error
+        cli = error.cli_message
+        return JaxmocError(f"{job.source}: {error}", cli=None if cli is None else f"{job.source}: {cli}")
+    return JaxmocError(f"{job.source}: {type(error).__name__}: {error}")
 
 
 def _model_digest(model) -> str | None:

@@ -247,6 +247,16 @@ def test_at_a_target_a_shared_model_is_kept_only_where_the_library_is_smaller(sm
     assert saved > lib._models[0][1] and packed["model_saved"] > 0  # the kept model saves more than it costs
 
 
+def test_a_clip_no_file_can_serve_fails_the_pack_in_one_line_naming_it(small, tmp_path, capsys):
+    root, _ = small  # a target PGA/IK cannot reach with these settings held
+    code = jaxmoc.cli.main(["pack", str(root / "clips" / "09_06.amc"), "-o", str(tmp_path / "lib.jmlib"), "--workers", "0",
+                            "--representation", "pga", "--target-distortion", "0.01", "-k", "4", "--drop-levels", "3",
+                            "--end-joints", "merged", "-q"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "09_06.amc: no PGA/IK settings" in err, err
+    assert not (tmp_path / "lib.jmlib").exists()
+
+
 def test_a_library_without_shared_models_is_version_1_as_before(packed, small):
     """Readers from before shared models read every library that has none: it is written as version 1."""
     data = packed.read_bytes()
