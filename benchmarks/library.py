@@ -224,7 +224,9 @@ def write_markdown(result: dict) -> None:
                   + (f", saving {t['model_saved']:,} bytes net." if t["models"] else "."),
                   f"- Every clip decoded from the library meets the target: worst d = {t['worst_distortion']:.2f}.",
                   *([f"- Left out, PGA/IK meeting the target on no setting tried: "
-                     + ", ".join(f"{c['clip']} ({c['why'].split('(')[-1].rstrip(')')})" for c in t["left_out"]) + "."]
+                     + ", ".join(f"{c['clip']} ({c['why'].split('(')[-1].split(')')[0]})" for c in t["left_out"])
+                     + " (the wall time below includes their failed searches; the library, their single files and "
+                       "the table leave them out)."]
                     if t.get("left_out") else []),
                   f"- Wall time {t['wall_s']:.0f} s ({60 * n / t['wall_s']:.1f} clips a minute), of which the model fit "
                   f"{t['fit_s']:.1f} s: every clip of a family is rate-controlled twice, with its own model and with "
@@ -253,7 +255,7 @@ def write_markdown(result: dict) -> None:
               f"(worst {f['worst_distortion_shared']:.2f}), {walls['shared, 2']:.1f} s on 2 workers.", "",
               "| workers | wall s | clips per minute |", "|---|---|---|"]
     for key in (0, 1, 2):
-        wall = walls[key]
+        wall = walls.get(key, walls.get(str(key)))  # int keys, or as JSON gives them back
         lines.append(f"| {key if key else '0 (this process)'} | {wall:.1f} | {60 * n / wall:.0f} |")
     lines += ["", f"The three per-clip-model libraries are {'byte for byte identical' if f['identical_across_workers'] else 'NOT identical'}. "
               "Each run is a new `jaxmoc pack` process: its start-up, the workers' start-up (each imports JAX and "
