@@ -86,7 +86,7 @@ def encode_motion(motion: Motion, settings: CodecSettings | None = None, *, fixe
             if representation == "bounded":
                 raise
             refusals.append(e)
-    if representation == "pga" or (representation == "auto" and _pga_can_meet(motion, settings, max_error_cm)):
+    if representation == "pga" or (representation == "auto" and _pga_can_meet(motion, settings, max_error_cm, shared_model)):
         try:
             pga = choose_settings(motion, target_distortion, max_end_joint_error_cm, settings, fixed=set(fixed),
                                   max_error_cm=max_error_cm, on_trial=follow("pga"), shared_model=shared_model).encoded
@@ -113,13 +113,14 @@ def _keeps_bound(motion: Motion, data: bytes, max_error_cm: float) -> bool:
     return error["max_cm"] <= max_error_cm - DECODE_TOLERANCE_CM
 
 
-def _pga_can_meet(motion: Motion, settings: CodecSettings, max_error_cm: float | None) -> bool:
-    """Whether one PGA/IK decode at fine settings keeps every point within ``max_error_cm``."""
+def _pga_can_meet(motion: Motion, settings: CodecSettings, max_error_cm: float | None, shared_model=None) -> bool:
+    """Whether one PGA/IK decode at fine settings (with ``shared_model``, where given) keeps every
+    point within ``max_error_cm``."""
     if max_error_cm is None:
         return True
     probe = dataclasses.replace(settings, end_joints="dense", position_step_cm=0.2, root_step_cm=0.2,
                                 rotation_step_deg=0.2, drop_levels=0)
-    return _keeps_bound(motion, encode(motion, probe).data, max_error_cm)
+    return _keeps_bound(motion, encode(motion, probe, shared_model=shared_model).data, max_error_cm)
 
 
 def compress(motion: Motion, settings: CodecSettings | None = None, *, target_distortion: float | None = None,

@@ -190,10 +190,16 @@ def replace_section(data: bytes, tag: bytes, payload: bytes) -> bytes:
 
 
 def section_size(data: bytes, tag: bytes) -> int:
-    """Bytes the section ``tag`` takes in valid container ``data``, its header included (0: none)."""
-    for record in stored_sections(data):
-        if record[0] == tag:
-            return _SECTION_HEADER.size + len(record[2])
+    """Bytes the section ``tag`` takes in container ``data``, its header included (0: none).
+
+    Reads the section headers only, nothing is decompressed: for bytes already validated (a
+    file just packed, or one :func:`unpack` accepted)."""
+    offset = _FIXED_HEADER
+    for _ in range(struct.unpack_from("<H", data, 6)[0]):
+        found, _, stored_len, _ = _SECTION_HEADER.unpack_from(data, offset)
+        if found == tag:
+            return _SECTION_HEADER.size + stored_len
+        offset += _SECTION_HEADER.size + stored_len
     return 0
 
 

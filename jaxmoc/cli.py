@@ -466,8 +466,8 @@ def _pack(args) -> int:
             return None
         return str((skeleton or find_asf(source)).resolve())
 
-    jobs = [PackJob(clip_name(p), str(p.resolve()), skeleton_of(p), settings, frozenset(fixed), args.representation,
-                    targets) for p in sources]
+    jobs = [PackJob(name, str(p.resolve()), skeleton_of(p), settings, frozenset(fixed), args.representation, targets)
+            for p, name in zip(sources, names)]
     import importlib.util
 
     workers = args.workers

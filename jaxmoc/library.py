@@ -85,7 +85,7 @@ def library_bytes(clips) -> bytes:
 
     out = bytearray(_HEADER.pack(MAGIC, LIBRARY_VERSION))
     shared: dict[bytes, list[dict]] = {SKEL: [], MODL: []}  # blobs of each shared kind, in order
-    by_record: dict[tuple, int] = {}  # a shared section as stored -> its index among its kind
+    by_record: dict[tuple, tuple] = {}  # a shared section as stored -> (its index among its kind, its blob)
     entries = []
     seen = set()
     for name, source, data in clips:
@@ -104,10 +104,10 @@ def library_bytes(clips) -> bytes:
             record = records[tags.index(tag)]
             if record not in by_record:
                 blob = assemble([record], 1)
-                by_record[record] = len(shared[tag])
+                by_record[record] = (len(shared[tag]), blob)
                 shared[tag].append({"offset": len(out), "length": len(blob), "crc32": _digest(blob)})
                 out += blob
-            places[tag] = (by_record[record], tags.index(tag))
+            places[tag] = (by_record[record][0], tags.index(tag))
         blob = assemble([r for r in records if r[0] not in places], container_version(data))
         entry = {"name": name, "source": source, "format": meta["format"], "representation": meta["representation"],
                  "frames": int(meta["frames"]), "frame_time": float(meta["frame_time"]),
@@ -115,8 +115,7 @@ def library_bytes(clips) -> bytes:
                  "offset": len(out), "length": len(blob), "crc32": _digest(blob)}
         if MODL in places:  # absent: the clip's model is its own
             entry["model"], entry["model_at"] = places[MODL]
-        inserts = [(at, records[at]) for _, at in places.values()]
-        if _rebuilt(blob, [(at, assemble([record], 1)) for at, record in inserts], source) != bytes(data):
+        if _rebuilt(blob, [(at, by_record[records[at]][1]) for _, at in places.values()], source) != bytes(data):
             raise JaxmocError(f"{source}: its .jmoc does not rebuild byte for byte from a library; "
                               "re-compress it with this version of jaxmoc")
         entries.append(entry)

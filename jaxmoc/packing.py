@@ -374,31 +374,32 @@ def choose_models(jobs: list[PackJob], parts: dict, pose_model: str) -> tuple[li
     settings), the clips whose shared-model file costs less in the library than their own (all
     of them, for ``"shared"``) use it, cut to the most geodesics they use; for ``"auto"`` the
     model is kept only where it saves more bytes than it adds."""
-    from .bitstream import replace_section, section_size, unpack
+    from .bitstream import replace_section, section_size
     from .codec import read_sections
     from .codec.header import MODEL_SECTION, truncated_model_section
 
     chosen = {job.name: parts[job.name][0] if parts[job.name][0] is not None else parts[job.name][1] for job in jobs}
     groups: dict[bytes, list[str]] = {}  # by the model section itself: a family's model at one setting of steps
+    used_k, clip_cost = {}, {}  # of each shared-model file: its k, and its bytes less the model section
     for job in jobs:
         own, shared = parts[job.name]
         if shared is None:
             continue
-        section = unpack(shared).get(MODEL_SECTION)
-        if section is None:  # a shared-model search that ended in another representation
+        sections, meta = read_sections(shared)
+        if MODEL_SECTION not in sections:  # a shared-model search that ended in another representation
             if own is None or len(shared) < len(own):
                 chosen[job.name] = shared
             continue
-        if own is None or _in_library(shared) < _in_library(own):
-            groups.setdefault(section[0], []).append(job.name)
+        used_k[job.name], clip_cost[job.name] = meta["model"]["k"], _in_library(shared)
+        if own is None or clip_cost[job.name] < len(own):  # an own file has no shared section
+            groups.setdefault(sections[MODEL_SECTION][0], []).append(job.name)
     report = {"models": 0, "clips": 0, "saved": 0}
     for payload, users in groups.items():
-        k = max(read_sections(parts[n][1])[1]["model"]["k"] for n in users)
-        cut = truncated_model_section(payload, k)
-        files = {n: replace_section(parts[n][1], MODEL_SECTION, cut) for n in users}
+        cut = truncated_model_section(payload, max(used_k[n] for n in users))
+        files = {n: replace_section(parts[n][1], MODEL_SECTION, cut) for n in users}  # their clip bytes unchanged
         cost = section_size(files[users[0]], MODEL_SECTION) + _MODEL_BLOB_OVERHEAD + _MODEL_USER_OVERHEAD * len(users)
         known = all(parts[n][0] is not None for n in users)
-        saved = sum(_in_library(parts[n][0]) - _in_library(files[n]) for n in users) - cost if known else None
+        saved = sum(len(parts[n][0]) - clip_cost[n] for n in users) - cost if known else None
         if pose_model == "auto" and saved is not None and saved <= 0:
             continue
         chosen.update(files)
@@ -442,13 +443,14 @@ def pack(jobs: list[PackJob], library, *, workers: int = 0, scheduler: str | Non
             models = fit_shared_models(run, fit, geodesics, fit[0].settings.form, on_round=on_fit)
         fit_s = time.perf_counter() - started
         wanted, keys = {}, {}  # per clip, per variant (own, shared): whether it is made, and its part's key
+        shared_representation = {}  # per clip: what its shared-model file is searched in (in its key and its call)
         for job in jobs:
             model = models.get(job.name)
-            shared_representation = job.representation if pose_model == "shared" else "pga"
+            shared_representation[job.name] = job.representation if pose_model == "shared" else "pga"
             wanted[job.name] = (model is None or pose_model != "shared", model is not None)
             keys[job.name] = (json.dumps({"job": job_keys[job.name], "variant": "own"}),
                               json.dumps({"job": job_keys[job.name], "variant": "shared", "model": _model_digest(model),
-                                          "representation": shared_representation}))
+                                          "representation": shared_representation[job.name]}))
         done: dict[str, list] = {}
         missing: dict[str, list[bool]] = {}
         for job in jobs:
@@ -465,7 +467,7 @@ def pack(jobs: list[PackJob], library, *, workers: int = 0, scheduler: str | Non
                 if job not in todo:
                     on_clip(job, True)
         calls = [(job, cache, models.get(job.name) if missing[job.name][1] else None, missing[job.name][0],
-                  job.representation if pose_model == "shared" else "pga") for job in todo]
+                  shared_representation[job.name]) for job in todo]
         for i, part in run.completed(compress_job, todo, calls):
             job = todo[i]
             for v, (make, suffix, key) in enumerate(zip(missing[job.name], _PART_SUFFIXES, keys[job.name])):

@@ -92,10 +92,8 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
         """Encode, and decode unless ``skip_if_not_smaller`` and the file is no smaller than the
         best so far (it cannot win, whatever its decode). The record's ``margin`` is the largest
         of measured / target over the targets (<= 1 meets them), None when not decoded."""
-        if shared_model is not None:
-            enc = encode(motion, settings, positions=positions, shared_model=shared_model.with_form(settings.form))
-        else:
-            enc = encode(motion, settings, positions=positions, full_model=fits.get(("model", settings.form)))
+        enc = encode(motion, settings, positions=positions, full_model=fits.get(("model", settings.form)),
+                     shared_model=shared_model)
         if shared_model is None and ("model", settings.form) not in fits:
             split_joints = enc.model.joints
             fits[("model", settings.form)] = PoseModel.fit(motion, k=None, form=settings.form, joints=split_joints)

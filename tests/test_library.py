@@ -242,7 +242,7 @@ def test_at_a_target_a_shared_model_is_kept_only_where_the_library_is_smaller(sm
         d = jaxmoc.metrics.distortion(np.asarray(jaxmoc.kinematics.motion_global_positions(original), np.float64),
                                       np.asarray(jaxmoc.kinematics.motion_global_positions(lib[name]), np.float64))
         assert d <= 6.0, (name, d)  # the target, on the decode from the library
-    assert users, "on these short clips the family's model wins (measured: 5474 bytes against 7503)"
+    assert users, "on these short clips the family's model wins (measured: 5477 bytes against 7503)"
     saved = sum(packed["own_bytes"][n] - (len(lib.jmoc(n)) - section_size(lib.jmoc(n), MODEL_SECTION)) for n in users)
     assert saved > lib._models[0][1] and packed["model_saved"] > 0  # the kept model saves more than it costs
 

@@ -123,8 +123,8 @@ def _read_pga(sections: dict, meta: dict, path) -> Stored:
     shared = bool(mm.get("shared"))
     k = int(mm["k"])
     # a shared model's codes are in its own section: the code section holds the tracks alone
-    layout = Layout.of(frames, int(tr["levels"]), int(tr["drop"]), 0 if shared else n, 0 if shared else k,
-                       0 if shared else active.size, len(chain), len(animated), len(end_points))
+    layout = Layout.of(frames, int(tr["levels"]), int(tr["drop"]), n, k, active.size, len(chain), len(animated),
+                       len(end_points), model_in_code=not shared)
     expected = layout.count()
     code_raw, code_offset = sections[b"CODE"]
     require(expected <= len(code_raw), path, code_offset,

@@ -87,15 +87,15 @@ def encode(motion: Motion, settings: CodecSettings = CodecSettings(), *, positio
     elif full_model is None or full_model.k < settings.geodesics:
         full_model = PoseModel.fit(motion, k=settings.geodesics, form=settings.form, joints=split.model_joints)
     model = full_model.truncate(settings.geodesics).with_form(settings.form)
-    model_codes = quantize_model(model, settings.model_step, settings.mean_step_deg)
-    shared_codes = None if shared_model is None else quantize_model(shared_model, settings.model_step, settings.mean_step_deg)
+    own = shared_model is None  # the model's codes head the code section; a shared model has a section of its own
+    # quantized once: the file's k geodesics, or the shared model's whole for its section
+    model_codes = quantize_model(model if own else shared_model, settings.model_step, settings.mean_step_deg)
 
     levels = default_levels(frames) if settings.levels is None else settings.levels
     levels = min(levels, max_levels(frames))
     drop = min(settings.drop_levels, levels)
-    own = shared_codes is None  # the model's codes head the code section; a shared model has its own
-    layout = Layout.of(frames, levels, drop, len(split.model_joints) if own else 0, model.k if own else 0,
-                       model_codes.active.size if own else 0, len(split.chain), len(split.animated), len(end_points))
+    layout = Layout.of(frames, levels, drop, len(split.model_joints), model.k, model_codes.active.size,
+                       len(split.chain), len(split.animated), len(end_points), model_in_code=own)
     steps = settings.track_steps(s.cm_per_unit)
     samples = {  # (tracks, T, D) per group of the layout
         "root": motion.root_positions[None],
@@ -111,8 +111,7 @@ def encode(motion: Motion, settings: CodecSettings = CodecSettings(), *, positio
             _, codes = analyze(np.asarray(track, np.float64), levels, group.space, drop=drop, coarse_step=step,
                                detail_step=step)
             track_codes.append(codes)
-    codes = (layout.flatten(model_codes.mean, model_codes.geodesics, track_codes) if own
-             else layout.flatten(np.zeros(0, np.int64), np.zeros(0, np.int64), track_codes))
+    codes = layout.flatten(model_codes.mean if own else (), model_codes.geodesics if own else (), track_codes)
     model_meta = {"k": model.k, "form": settings.form}
     model_meta.update(model_fields(model_codes, split.model_joints, settings.model_step, settings.mean_step_deg) if own
                       else {"shared": True})
@@ -130,7 +129,7 @@ def encode(motion: Motion, settings: CodecSettings = CodecSettings(), *, positio
     sections = [(b"META", json.dumps(meta, separators=(",", ":")).encode()),
                 (b"SKEL", skeleton_text(split.skeleton).encode()), (b"CODE", encode_varints(codes))]
     if not own:
-        sections.insert(2, (MODEL_SECTION, model_section(shared_codes, split.model_joints, settings.model_step,
+        sections.insert(2, (MODEL_SECTION, model_section(model_codes, split.model_joints, settings.model_step,
                                                          settings.mean_step_deg)))
     data = pack(sections, 1 if own else 3)
     shared_bytes = 0 if own else section_size(data, MODEL_SECTION)

@@ -96,7 +96,7 @@ def read_meta(sections: dict, path, version: int = 1) -> dict:
     require(meta.get("format") in ("bvh", "asf"), path, offset, "unknown skeleton format")
     meta["frames"], meta["frame_time"], meta["cm_per_unit"] = frames, ft, cm  # checked numbers, not strings
     if representation == "pga":
-        if meta.get("model", {}).get("shared") if isinstance(meta.get("model"), dict) else False:
+        if isinstance(model := meta.get("model"), dict) and model.get("shared"):
             _merge_model_section(meta, sections, path, offset, version)
         _check_pga_meta(meta, path, offset)
     return meta
@@ -110,7 +110,7 @@ def _merge_model_section(meta: dict, sections: dict, path, offset: int, version:
     require(set(model) <= SHARED_MODEL_KEYS, path, offset,
             f"a shared model's header holds {sorted(set(model) - SHARED_MODEL_KEYS)}: only the model section may")
     require(MODEL_SECTION in sections, path, None, "section MODL is missing")
-    head, _ = read_model_section(*sections[MODEL_SECTION], path)
+    head, _ = read_model_section(*sections[MODEL_SECTION], path, codes=False)  # the decoder reads the codes
     try:
         k = int(model["k"])
     except (ValueError, KeyError, TypeError, OverflowError) as e:
@@ -138,9 +138,10 @@ def model_section(codes, joints: tuple[int, ...], model_step: float, mean_step_d
             + encode_varints(np.concatenate([codes.mean.reshape(-1), codes.geodesics.reshape(-1)])))
 
 
-def read_model_section(payload: bytes, offset: int, path):
+def read_model_section(payload: bytes, offset: int, path, codes: bool = True):
     """``(header, codes)`` of a ``MODL`` payload found at byte ``offset``, validated: the header's
-    counts within the caps before the codes are read, every code present."""
+    counts within the caps before the codes are read, every code present (``codes`` false: the
+    header alone, codes None)."""
     import json
 
     from ..bitstream import decode_varints
@@ -161,6 +162,8 @@ def read_model_section(payload: bytes, offset: int, path):
     require(all(math.isfinite(x) and x > 0 for x in steps), path, offset, "bad model quantization steps")
     check_active(active, n, path, offset)
     head.update(k=k, joints=joints, model_step=steps[0], mean_step_deg=steps[1])
+    if not codes:
+        return head, None
     values = decode_varints(payload[split + 1:], n * 3 + k * active.size * 3, path, offset + split + 1)
     return head, ModelCodes(values[:n * 3].reshape(n, 3), active, values[n * 3:].reshape(k, active.size, 3), variances)
 

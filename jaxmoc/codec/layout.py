@@ -101,8 +101,12 @@ class Layout:
 
     @classmethod
     def of(cls, frames: int, levels: int, drop: int, model_joints: int, geodesics: int, active: int,
-           chain: int, animated: int, end_points: int) -> "Layout":
-        """The layout of a file; the track groups and their order are defined here and nowhere else."""
+           chain: int, animated: int, end_points: int, model_in_code: bool = True) -> "Layout":
+        """The layout of a file; the track groups and their order are defined here and nowhere else.
+        Without ``model_in_code`` (a shared model, in a section of its own) the code section holds
+        the tracks alone."""
+        if not model_in_code:
+            model_joints = geodesics = active = 0
         groups = [TrackGroup("root", "euclidean", "root", 1), TrackGroup("chain", "quaternion", "rotation", chain)]
         if animated:
             groups.append(TrackGroup("translations", "euclidean", "root", animated))
