@@ -444,11 +444,12 @@ def _pack(args) -> int:
     from .cache import cache_dir
     from .io import find_asf
     from .library import check_clip_name, clip_name
-    from .packing import PackJob, pack, parts_folder, require_dask
+    from .packing import PackJob, check_parts_folder, pack, parts_folder, require_dask
 
     sources = _motion_files(args.inputs)
     skeleton = _input(args.skeleton) if args.skeleton else None
     out = _output(args.output, args.force, (*sources, skeleton), "pack")
+    check_parts_folder(out)
     if args.workers is not None and args.workers < 0:
         raise JaxmocError(f"--workers must be 0 (this process) or more, got {args.workers}")
     names = [clip_name(source) for source in sources]  # the files' stems: two alike would collide in the library

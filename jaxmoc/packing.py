@@ -8,7 +8,10 @@ SHA-256, atomically); a part is reused when its key matches and its bytes are th
 for. The key: the job, the SHA-256 of the source and skeleton files, the digest of jaxmoc's own
 code, the JAX and NumPy versions, and the shared model it was encoded with. The library is built
 from the parts in the jobs' order, so its bytes do not depend on how many workers made them or in
-what order they finished; the parts folder is removed once it is written.
+what order they finished. Pack owns its parts folder only if it made it: the folder holds a
+marker file (:data:`PARTS_MARKER`) written first; a path of that name that is not such a folder
+(a folder it did not make, a file, a symlink) is refused before any work, and only the parts and
+the marker are removed once the library is written.
 
 **Shared pose models** (``pose_model``): the clips of one skeleton hierarchy (a *family*: same
 format, joint names and parents, same model joints) can share one PGA model, fitted on all their
@@ -31,7 +34,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import shutil
 import time
 import uuid
 from pathlib import Path
@@ -271,6 +273,54 @@ def parts_folder(library) -> Path:
     return library.with_name(library.name + ".parts")
 
 
+#: The file that marks a parts folder as made by :func:`pack` (and so its to remove).
+PARTS_MARKER = ".jaxmoc-pack-parts"
+
+
+def check_parts_folder(library) -> Path:
+    """The parts folder of a pack into ``library``, refused (one line, before any work) unless it
+    is absent or a real folder that an earlier pack made: never followed through a symlink, never
+    a folder or file of the user's."""
+    folder = parts_folder(library)
+    if folder.is_symlink():
+        raise JaxmocError(f"{folder}: is a symbolic link; pack keeps its parts in a folder of its own there "
+                          f"and does not write through links: remove it or choose another output")
+    if not folder.exists():
+        return folder
+    marker = folder / PARTS_MARKER
+    if not folder.is_dir() or marker.is_symlink() or not marker.is_file():
+        raise JaxmocError(f"{folder}: exists and was not made by jaxmoc pack (it keeps its parts there and removes "
+                          f"them after); move it away or choose another output")
+    return folder
+
+
+def _make_parts_folder(folder: Path) -> None:
+    """Make ``folder`` with its marker, unless this pack (or an earlier one) made it already."""
+    try:
+        folder.mkdir()
+    except FileExistsError:
+        check_parts_folder(folder.with_name(folder.name[: -len(".parts")]))  # appeared since the check?
+        return
+    except OSError as e:
+        raise JaxmocError(f"{folder}: cannot make the pack's parts folder: {e.strerror or e}") from None
+    (folder / PARTS_MARKER).write_text("made by jaxmoc pack: removed when the library is written\n")
+
+
+def _remove_parts_folder(folder: Path) -> None:
+    """Remove what :func:`pack` wrote in its own parts folder, then the folder if empty: anything
+    else put there stays."""
+    if folder.is_symlink() or not (folder / PARTS_MARKER).is_file():
+        return
+    for path in folder.iterdir():
+        if path.name != PARTS_MARKER and path.suffix in (".jmoc", ".key") and path.is_file() and not path.is_symlink():
+            path.unlink()
+    (folder / PARTS_MARKER).unlink()
+    try:
+        folder.rmdir()
+    except OSError:
+        pass  # something of the user's is inside: it stays, with the folder
+
+
 def _finished(folder: Path, stem: str, key: str) -> tuple[bool, bytes | None]:
     """``(found, bytes)``: the part ``stem`` if there, its key is ``key`` and its bytes are the
     ones the key file vouches for (a part half-replaced by a crash is not). A part may be found
@@ -288,7 +338,7 @@ def _finished(folder: Path, stem: str, key: str) -> tuple[bool, bytes | None]:
 
 
 def _save_part(folder: Path, stem: str, key: str, data: bytes | None) -> None:
-    folder.mkdir(exist_ok=True)
+    _make_parts_folder(folder)
     (folder / f"{stem}.key").unlink(missing_ok=True)  # no old key over the new bytes, whatever stops us
     if data is not None:
         atomic_write(folder / f"{stem}.jmoc", data, force=True)
@@ -430,7 +480,7 @@ def pack(jobs: list[PackJob], library, *, workers: int = 0, scheduler: str | Non
 
     if pose_model not in POSE_MODELS:
         raise JaxmocError(f"pose_model must be one of {', '.join(POSE_MODELS)}, got {pose_model!r}")
-    folder = parts_folder(library)
+    folder = check_parts_folder(library)
     job_keys = {job.name: job.key() for job in jobs}  # the sources read once, before any work
     fit = [job for job in jobs if job.representation != "bounded" and
            (pose_model == "shared" or (pose_model == "auto" and any(t is not None for t in job.targets)))]
@@ -481,7 +531,7 @@ def pack(jobs: list[PackJob], library, *, workers: int = 0, scheduler: str | Non
     files, report = choose_models(jobs, done, pose_model)
     clips = [(job.name, Path(job.source).name, data) for job, data in zip(jobs, files)]
     size = write_library(library, clips, force, inputs=inputs)
-    shutil.rmtree(folder, ignore_errors=True)
+    _remove_parts_folder(folder)
     own_bytes = {job.name: None if done[job.name][0] is None else len(done[job.name][0]) for job in jobs}
     single = None if None in own_bytes.values() else sum(own_bytes.values())
     return {"bytes": size, "clips": len(clips), "resumed": resumed, "single_bytes": single,

@@ -30,7 +30,8 @@ CACHE = os.environ.get("JAXMOC_CACHE", str(ROOT / ".jax_cache"))
 #: The work each verb does after its checks; none of it may start in these tests.
 WORK = [("jaxmoc.api", "encode_motion"), ("jaxmoc.api", "evaluate"), ("jaxmoc.codec", "encode"),
         ("jaxmoc.codec", "reconstruct"), ("jaxmoc.codec", "decode"), ("jaxmoc.rate", "choose_settings"),
-        ("jaxmoc.editing", "apply"), ("jaxmoc.editing", "to_jmoc"), ("jaxmoc.plotting", "rate_distortion_figure")]
+        ("jaxmoc.editing", "apply"), ("jaxmoc.editing", "to_jmoc"), ("jaxmoc.plotting", "rate_distortion_figure"),
+        ("jaxmoc.packing", "compress_job"), ("jaxmoc.packing", "fit_shared_models")]
 
 
 @pytest.fixture(scope="module")
@@ -580,6 +581,33 @@ def c_pack_amc_without_its_asf(tmp, data, mp):
 
 def c_pack_workers_and_scheduler(tmp, data, mp):
     return ["pack", _walk(tmp), "-o", tmp / "lib.jmlib", "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "not both"
+
+
+def c_pack_parts_name_is_a_folder_of_the_users(tmp, data, mp):
+    (tmp / "lib.jmlib.parts" / "sub").mkdir(parents=True)
+    (tmp / "lib.jmlib.parts" / "thesis.tex").write_text("years of work")
+    (tmp / "lib.jmlib.parts" / "sub" / "data.csv").write_text("1,2,3")
+    return ["pack", _walk(tmp), "-o", tmp / "lib.jmlib"], (str(tmp / "lib.jmlib.parts"), "not made by jaxmoc pack")
+
+
+def c_pack_input_is_the_parts_folder(tmp, data, mp):
+    (tmp / "lib.jmlib.parts").mkdir()
+    shutil.copyfile(WALK, tmp / "lib.jmlib.parts" / "walk.bvh")
+    return ["pack", tmp / "lib.jmlib.parts", "-o", tmp / "lib.jmlib"], (str(tmp / "lib.jmlib.parts"), "not made by")
+
+
+def c_pack_parts_name_is_a_symlink(tmp, data, mp):
+    (tmp / "elsewhere").mkdir()
+    (tmp / "elsewhere" / "walk.jmoc").write_bytes(b"someone's file")
+    (tmp / "elsewhere" / "walk.key").write_text("someone's key")
+    (tmp / "elsewhere" / ".jaxmoc-pack-parts").write_text("even with a marker inside")
+    os.symlink(tmp / "elsewhere", tmp / "lib.jmlib.parts")
+    return ["pack", _walk(tmp), "-o", tmp / "lib.jmlib"], (str(tmp / "lib.jmlib.parts"), "symbolic link")
+
+
+def c_pack_parts_name_is_a_file(tmp, data, mp):
+    (tmp / "lib.jmlib.parts").write_text("notes")
+    return ["pack", _walk(tmp), "-o", tmp / "lib.jmlib"], (str(tmp / "lib.jmlib.parts"), "not made by")
 
 
 def c_pack_negative_workers(tmp, data, mp):

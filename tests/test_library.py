@@ -17,6 +17,7 @@ import jaxmoc.cli
 from jaxmoc.codec import CodecSettings
 from jaxmoc.errors import JmocFormatError
 from jaxmoc.library import _FOOTER, FOOTER_MAGIC, Library, library_bytes
+from jaxmoc.packing import PARTS_MARKER
 
 from helpers import data_file
 
@@ -332,11 +333,15 @@ def test_a_part_made_with_other_settings_is_redone(small, tmp_path, capsys):
     lib = tmp_path / "changed.jmlib"
     parts = tmp_path / "changed.jmlib.parts"
     parts.mkdir()
+    (parts / PARTS_MARKER).write_text("as an earlier pack leaves it")
     (parts / "07_02.jmoc").write_bytes(b"not what these settings make")
     (parts / "07_02.key").write_text("another job")
+    (parts / "notes.txt").write_text("put here by hand")
     assert jaxmoc.cli.main(["pack", str(root / "clips"), "-o", str(lib), *SHARED, "--workers", "0", "-q"]) == 0
     assert "resumed" not in capsys.readouterr().out
     assert lib.read_bytes() == reference
+    # pack removes what it wrote there, and nothing else: the folder stays for the file put in by hand
+    assert sorted(p.name for p in parts.iterdir()) == ["notes.txt"]
 
 
 def test_a_part_key_is_the_same_in_every_process(small):
