@@ -6,12 +6,14 @@ coordinates.
 """
 
 from .api import compress, decompress, evaluate
+from .batch import ClipSet, decode_batch
 from .cache import enable_compilation_cache
 from .codec import CodecSettings
 from .errors import InvalidMotionError, JaxmocError, JmocFormatError, MotionFormatError
 from .io import load, sample_path, save
 from .kinematics import Kinematics, motion_global_positions
 from .library import Library
+from .sampler import WindowSampler
 from .skeleton import Motion, Skeleton
 
 __version__ = "0.1.0"
@@ -25,8 +27,10 @@ def global_positions(motion: Motion):
 
 
 __all__ = [
+    "ClipSet",
     "CodecSettings",
     "compress",
+    "decode_batch",
     "decompress",
     "enable_compilation_cache",
     "evaluate",
@@ -42,4 +46,5 @@ __all__ = [
     "load",
     "sample_path",
     "save",
+    "WindowSampler",
 ]

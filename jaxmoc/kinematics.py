@@ -37,7 +37,15 @@ class Kinematics(eqx.Module):
         """The skeleton's FK structure; ``dtype=np.float64`` keeps NumPy arrays, so that FK runs in
         NumPy at float64 (JAX computes in float32 unless x64 is enabled)."""
         asarray = np.asarray if np.dtype(dtype) == np.float64 else jnp.asarray
-        parents = skeleton.parents
+        return cls.from_tree(skeleton.parents, skeleton.end_site_parents, asarray(skeleton.offsets, dtype),
+                             asarray(skeleton.end_sites, dtype))
+
+    @classmethod
+    def from_tree(cls, parents, end_site_parents, offsets, end_sites) -> "Kinematics":
+        """FK of the tree ``parents`` ``(J,)`` (root -1) with End Sites on ``end_site_parents``
+        ``(S,)``, with ``offsets`` ``(J, 3)`` and ``end_sites`` ``(S, 3)`` as given (arrays of
+        any kind, traced ones too: the structure is static, the lengths data)."""
+        parents = np.asarray(parents)
         depth = np.zeros(len(parents), np.int64)
         for j in range(1, len(parents)):
             depth[j] = depth[parents[j]] + 1
@@ -50,12 +58,12 @@ class Kinematics(eqx.Module):
             level_joints.append(tuple(int(j) for j in joints))
             level_parents.append(tuple(int(position[parents[j]]) if d else -1 for j in joints))
         return cls(
-            offsets=asarray(skeleton.offsets, dtype),
-            end_sites=asarray(skeleton.end_sites, dtype),
+            offsets=offsets,
+            end_sites=end_sites,
             level_joints=tuple(level_joints),
             level_parents=tuple(level_parents),
             inverse_order=tuple(int(p) for p in position),
-            end_site_parents=tuple(int(p) for p in skeleton.end_site_parents),
+            end_site_parents=tuple(int(p) for p in np.asarray(end_site_parents).reshape(-1)),
         )
 
     @property

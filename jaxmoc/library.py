@@ -206,6 +206,7 @@ class Library:
         self._label = str(self.path) if self.path is not None else "<library>"
         self._fd = self._file.fileno() if self._owned and hasattr(os, "pread") else None
         self._lock = threading.Lock()
+        self._clip_set = None
         try:
             self._read_index()
         except BaseException:
@@ -330,6 +331,27 @@ class Library:
 
     def __getitem__(self, name: str):
         return self.decode(name).motion
+
+    def clip_set(self):
+        """Every clip, ready for batch decoding (:class:`jaxmoc.batch.ClipSet`; read and
+        dequantized on the first call, then kept: about 0.4 KB a frame for 31 joints)."""
+        if self._clip_set is None:
+            from .batch import ClipSet
+
+            names = self.names
+            self._clip_set = ClipSet([self.jmoc(n) for n in names], [f"{self._label} (clip {n!r})" for n in names])
+        return self._clip_set
+
+    def windows(self, names, starts, length: int, *, positions: bool = False) -> dict:
+        """Frames ``[starts[i], starts[i] + length)`` of clips ``names[i]``, decoded in one call per
+        skeleton structure (error-bounded clips; PGA/IK clips are decoded whole once, then cut):
+        ``{"rotations" (B, T, J, 4), "root" (B, T, 3), "translations" (B, T, A, 3), "positions"
+        (B, T, M, 3) with positions, "frames", "clip", "start"}`` as :mod:`jaxmoc.batch` describes,
+        ``"clip"`` holding indices into :attr:`names`."""
+        index = {n: i for i, n in enumerate(self.names)}
+        for n in names:
+            self.info(n)  # an unknown name: one line saying which
+        return self.clip_set().windows([index[n] for n in names], starts, length, positions)
 
     def close(self) -> None:
         if self._owned and self._file is not None:

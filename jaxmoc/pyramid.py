@@ -34,7 +34,8 @@ from . import quaternions as quat
 from .errors import InvalidMotionError
 
 __all__ = ["Pyramid", "analyze", "synthesize", "max_levels", "level_sizes", "drop_finest", "from_codes", "Space",
-           "predict", "log_at", "exp_at", "interleave", "quantize", "odd_frames", "prepare", "quantize_coarsest"]
+           "predict", "log_at", "exp_at", "interleave", "quantize", "odd_frames", "prepare", "quantize_coarsest",
+           "span_sizes", "synthesize_span"]
 
 Space = Literal["euclidean", "quaternion"]
 
@@ -286,6 +287,143 @@ def synthesize_window(pyramid: Pyramid, start: int, stop: int) -> jax.Array:
         order = np.argsort(np.concatenate([np.flatnonzero(fine % 2 == 0), np.flatnonzero(fine % 2 == 1)]))
         current = values[order]
     return current
+
+
+def span_sizes(window: int, levels: int) -> tuple[int, ...]:
+    """Samples :func:`synthesize_span` computes per level, finest (0) to coarsest, for ``window``
+    frames: even counts, ``window + 1`` or more at level 0 (the span starts on an even frame) and
+    each coarser level half the finer one plus the stencil's reach (DESIGN.md §5b). They depend on
+    the window and the level count alone, not on the clip or where the window starts."""
+    sizes = [2 * ((window + 2) // 2)]
+    for _ in range(levels):
+        sizes.append(2 * ((sizes[-1] // 2 + 6) // 2))  # the finer span's half, its 3 shifts and 4 neighbours
+    return tuple(sizes)
+
+
+def _stencil_weights(m: jax.Array, coarse: jax.Array, dtype) -> jax.Array:
+    """:func:`_stencil`'s weights over coarse samples ``m - 1 .. m + 2`` for odd samples ``m``
+    between ``coarse`` (a traced count) samples: ``(len(m), 4)``, the rule chosen by data (cubic,
+    quadratic at the start or the end, linear, linear extrapolation, constant)."""
+    cubic = (m >= 1) & (m + 2 < coarse)
+    quadratic = ~cubic & (m + 1 < coarse) & (coarse >= 3)
+    linear = ~cubic & ~quadratic & (m + 1 < coarse)
+    extrapolate = ~cubic & ~quadratic & ~linear & (m >= 1)
+    start = quadratic & (m == 0)
+    end = quadratic & (m != 0)
+    constant = ~(cubic | quadratic | linear | extrapolate)
+    rules = [(cubic, (-1 / 16, 9 / 16, 9 / 16, -1 / 16)), (start, (0, 3 / 8, 6 / 8, -1 / 8)),
+             (end, (-1 / 8, 6 / 8, 3 / 8, 0)), (linear, (0, 0.5, 0.5, 0)), (extrapolate, (-0.5, 1.5, 0, 0)),
+             (constant, (0, 1, 0, 0))]
+    return sum(jnp.where(rule[:, None], jnp.asarray(w, dtype), jnp.zeros((), dtype)) for rule, w in rules)
+
+
+def _span_firsts(length, start, levels: int, xp):
+    """Per level, finest first, the first sample of the span :func:`synthesize_rows` computes, and
+    the samples per level of a clip of ``length`` frames."""
+    counts = [(length + (2**level - 1)) >> level for level in range(levels + 1)]
+
+    def even_floor(x):
+        return x - (x & 1)
+
+    # each level's span starts on an even sample (even and odd samples then alternate in a fixed
+    # pattern) and one coarse sample left of what the finer span needs, so that the finer span's
+    # first coarse neighbour sits 0, 1 or 2 samples into it: three static shifts, no gather
+    firsts = [even_floor(xp.maximum(start, 0))]
+    for _ in range(levels):
+        firsts.append(even_floor(xp.maximum(firsts[-1] // 2 - 1, 0)))
+    return firsts, counts
+
+
+def span_rows(length, start, window: int, levels: int, offsets=None, xp=jnp):
+    """The rows :func:`synthesize_rows` reads for frames ``[start, start + window)`` of a clip of
+    ``length`` frames stored at ``offsets`` (see :func:`synthesize_span`): ``(coarse rows
+    (W_L,), [detail rows (W_l / 2,) per level, coarsest first])``, int32, in NumPy or JAX
+    (``xp``), and with leading batch axes where ``length``, ``start`` and ``offsets`` have them.
+    Rows past the clip's samples repeat its last one (padding, never used for its frames)."""
+    sizes = span_sizes(window, levels)
+    length = xp.asarray(length, xp.int32)[..., None]
+    start = xp.asarray(start, xp.int32)[..., None]
+    offsets = (xp.zeros(length.shape[:-1] + (levels + 1,), xp.int32) if offsets is None
+               else xp.asarray(offsets, xp.int32))
+    firsts, counts = _span_firsts(length, start, levels, xp)
+    coarse = offsets[..., :1] + xp.clip(firsts[levels] + xp.arange(sizes[levels]), 0, counts[levels] - 1)
+    details = []
+    for i in range(levels):
+        level = levels - 1 - i
+        m = firsts[level] // 2 + xp.arange(sizes[level] // 2)
+        odd = counts[level] - counts[level + 1]
+        details.append(offsets[..., i + 1 : i + 2] + xp.clip(m, 0, xp.maximum(odd - 1, 0)))
+    return coarse.astype(xp.int32), [d.astype(xp.int32) for d in details]
+
+
+def synthesize_span(coarse: jax.Array, details: tuple[jax.Array, ...], length, start, window: int, space: str,
+                    offsets=None) -> jax.Array:
+    """Samples ``[start, start + window)`` of :func:`synthesize`'s track(s), with the clip's
+    length and the window's start as *data*: one traced program serves every clip length and
+    start for a given ``window``, level count and array sizes (DESIGN.md §5b). Pure JAX,
+    ``vmap``-able over windows and clips, differentiable in the coefficients.
+
+    Args:
+        coarse: ``(P, ..., D)`` coarsest-level samples (points: positions, or unit quaternions;
+            tracks coded together on the middle axes), the clip's ``ceil(length / 2^L)`` first;
+            other rows (padding, other clips) are never read as this clip's.
+        details: per level, coarsest first, ``(Q_l, ..., d)`` details, the clip's odd samples first.
+        length: the clip's frames ``N`` (an int or a traced int32 scalar).
+        start: the window's first frame (int or traced); ``start + window`` may pass ``length``
+            (the samples past it are padding, meaningless).
+        window: frames returned (static).
+        space: ``"euclidean"`` or ``"quaternion"`` (static).
+        offsets: optional ``(L + 1,)`` int32 rows where the clip starts in ``coarse`` (entry 0)
+            and in each level's details (coarsest first): many clips stored end to end.
+
+    Returns:
+        ``(window, ..., D)`` samples: :func:`synthesize`'s arithmetic per sample (the same values
+        to float rounding).
+    """
+    coarse_rows, detail_rows = span_rows(length, start, window, len(details), offsets)
+    return synthesize_rows(jnp.take(coarse, coarse_rows, axis=0),
+                           tuple(jnp.take(d, r, axis=0) for d, r in zip(details, detail_rows)),
+                           length, start, window, space)
+
+
+def synthesize_rows(coarse: jax.Array, details: tuple[jax.Array, ...], length, start, window: int,
+                    space: str) -> jax.Array:
+    """:func:`synthesize_span` from the rows :func:`span_rows` names, gathered already (the
+    decoders gather them on the host, so that their programs do not depend on how many
+    coefficients a store holds): ``coarse`` ``(W_L, ..., D)``, ``details`` per level coarsest
+    first ``(W_l / 2, ..., d)``."""
+    levels = len(details)
+    sizes = span_sizes(window, levels)  # finest first
+    length = jnp.asarray(length, jnp.int32)
+    start = jnp.asarray(start, jnp.int32)
+    firsts, counts = _span_firsts(length, start, levels, jnp)
+    # computed on component-major arrays (D, n, ...) (see quaternions.product): XLA's CPU code runs
+    # several times faster than on a trailing axis of 4
+    current = jnp.moveaxis(coarse, -1, 0)
+    if space == "quaternion":
+        log_at_ = lambda base, x: jnp.stack(quat.rminus_parts(tuple(x), tuple(base)))  # noqa: E731
+        exp_at_ = lambda base, v: jnp.stack(quat.rplus_parts(tuple(base), tuple(v)))  # noqa: E731
+    else:
+        log_at_, exp_at_ = (lambda base, x: x - base), (lambda base, v: base + v)
+    for i, d in enumerate(details):
+        level = levels - 1 - i
+        half = sizes[level] // 2
+        m = firsts[level] // 2 + jnp.arange(half)  # the odd samples, and the coarse samples before them
+        shift = firsts[level] // 2 - firsts[level + 1]  # 0 (at the clip's start), 1 or 2
+        padded = jnp.concatenate([current[:, :1], current], axis=1)  # neighbour m - 1 of sample 0 (weight 0)
+        shifted = jnp.where(shift == 0, padded[:, : half + 4],
+                            jnp.where(shift == 1, padded[:, 1 : half + 5], padded[:, 2 : half + 6]))
+        neighbours = [shifted[:, k : k + half] for k in range(4)]  # coarse samples m - 1 .. m + 2
+        base = neighbours[1]
+        weights = _stencil_weights(m, counts[level + 1], coarse.dtype).T  # (4, half)
+        weights = weights.reshape(weights.shape + (1,) * (coarse.ndim - 2))
+        # the base's own tangent is zero: three logs, not four
+        tangent = sum(weights[k][None] * log_at_(base, neighbours[k]) for k in (0, 2, 3))
+        pred = exp_at_(base, tangent)
+        odd = exp_at_(pred, jnp.moveaxis(d, -1, 0))
+        current = jnp.stack([base, odd], axis=2).reshape((base.shape[0], 2 * half) + base.shape[2:])
+    out = jnp.moveaxis(current, 0, -1)
+    return jax.lax.dynamic_slice_in_dim(out, start - firsts[0], window, axis=0)
 
 
 def drop_finest(pyramid: Pyramid, count: int) -> Pyramid:

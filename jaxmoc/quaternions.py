@@ -64,27 +64,13 @@ def multiply(p: jax.Array, q: jax.Array) -> jax.Array:
     xp = array_namespace(p, q)
     if xp is np:  # the same products, written into one array (NumPy's stack costs more than the arithmetic)
         return _multiply_numpy(np.asarray(p), np.asarray(q))
-    pw, px, py, pz = xp.moveaxis(p, -1, 0)
-    qw, qx, qy, qz = xp.moveaxis(q, -1, 0)
-    return xp.stack(
-        [
-            pw * qw - px * qx - py * qy - pz * qz,
-            pw * qx + px * qw + py * qz - pz * qy,
-            pw * qy - px * qz + py * qw + pz * qx,
-            pw * qz + px * qy - py * qx + pz * qw,
-        ],
-        axis=-1,
-    )
+    return xp.stack(product(tuple(xp.moveaxis(p, -1, 0)), tuple(xp.moveaxis(q, -1, 0))), axis=-1)
 
 
 def _multiply_numpy(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    pw, px, py, pz = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
-    qw, qx, qy, qz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     out = np.empty(np.broadcast_shapes(p.shape, q.shape), np.result_type(p, q))
-    out[..., 0] = pw * qw - px * qx - py * qy - pz * qz
-    out[..., 1] = pw * qx + px * qw + py * qz - pz * qy
-    out[..., 2] = pw * qy - px * qz + py * qw + pz * qx
-    out[..., 3] = pw * qz + px * qy - py * qx + pz * qw
+    for i, c in enumerate(product(tuple(p[..., i] for i in range(4)), tuple(q[..., i] for i in range(4)))):
+        out[..., i] = c
     return out
 
 
@@ -124,26 +110,10 @@ def rotate(q: jax.Array, v: jax.Array) -> jax.Array:
     return v + w * t + cross(u, t)
 
 
-def _safe_squared_norm(v: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """``|v|^2``, a copy of it that is 1 where it is tiny, and the tiny mask.
-
-    The safe copy keeps both ``jnp.where`` branches finite, so gradients stay finite at 0.
-    """
-    xp = array_namespace(v)
-    sq = xp.sum(v * v, axis=-1, keepdims=True)
-    small = sq < 1e-10
-    return sq, xp.where(small, 1.0, sq), small
-
-
 def exp(v: jax.Array) -> jax.Array:
     """Rotation vectors ``(..., 3)`` (radians) to unit quaternions ``(..., 4)``."""
     xp = array_namespace(v)
-    sq, safe_sq, small = _safe_squared_norm(v)
-    angle = xp.sqrt(safe_sq)
-    # Taylor series of cos(|v|/2) and sin(|v|/2)/|v| near zero.
-    w = xp.where(small, 1.0 - sq / 8.0, xp.cos(0.5 * angle))
-    s = xp.where(small, 0.5 - sq / 48.0, xp.sin(0.5 * angle) / angle)
-    return xp.concatenate([w, s * v], axis=-1)
+    return xp.stack(exp_parts(tuple(v[..., i] for i in range(3))), axis=-1)
 
 
 def log(q: jax.Array) -> jax.Array:
@@ -152,16 +122,85 @@ def log(q: jax.Array) -> jax.Array:
     ``q`` and ``-q`` give the same result (the hemisphere ``w >= 0`` is taken first).
     """
     xp = array_namespace(q)
-    q = xp.where(q[..., :1] < 0, -q, q)
-    w = q[..., :1]
-    u = q[..., 1:]
-    sq, safe_sq, small = _safe_squared_norm(u)
-    s = xp.sqrt(safe_sq)
+    return xp.stack(log_parts(tuple(q[..., i] for i in range(4))), axis=-1)
+
+
+# -- the same maps on quaternions given as their components ------------------------------------
+# A quaternion as a tuple (w, x, y, z) of arrays, a rotation vector as (x, y, z): the layout the
+# pyramid decoders compute in (XLA's CPU code runs 4 times faster on arrays of one component than
+# on a trailing axis of 4). The functions above are these, stacked.
+
+def product(p: tuple, q: tuple) -> tuple:
+    """Hamilton product ``p q`` of component tuples (see :func:`multiply`)."""
+    pw, px, py, pz = p
+    qw, qx, qy, qz = q
+    return (pw * qw - px * qx - py * qy - pz * qz, pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx, pw * qz + px * qy - py * qx + pz * qw)
+
+
+def conjugate_parts(q: tuple) -> tuple:
+    """``(w, -x, -y, -z)`` of a component tuple."""
+    return (q[0], -q[1], -q[2], -q[3])
+
+
+def normalize_parts(q: tuple) -> tuple:
+    """A component tuple scaled to unit norm."""
+    xp = array_namespace(*q)
+    norm = xp.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return tuple(c / norm for c in q)
+
+
+def exp_parts(v: tuple) -> tuple:
+    """:func:`exp` of a rotation vector's components ``(x, y, z)``: ``(w, x, y, z)``."""
+    xp = array_namespace(*v)
+    sq = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+    small = sq < 1e-10  # the safe copy keeps both branches (and their gradients) finite at 0
+    angle = xp.sqrt(xp.where(small, 1.0, sq))
+    # Taylor series of cos(|v|/2) and sin(|v|/2)/|v| near zero.
+    w = xp.where(small, 1.0 - sq / 8.0, xp.cos(0.5 * angle))
+    s = xp.where(small, 0.5 - sq / 48.0, xp.sin(0.5 * angle) / angle)
+    return (w, s * v[0], s * v[1], s * v[2])
+
+
+def log_parts(q: tuple) -> tuple:
+    """:func:`log` of a unit quaternion's components ``(w, x, y, z)``: ``(x, y, z)``."""
+    xp = array_namespace(*q)
+    flip = q[0] < 0
+    w, x, y, z = (xp.where(flip, -c, c) for c in q)
+    sq = x * x + y * y + z * z
+    small = sq < 1e-10
+    s = xp.sqrt(xp.where(small, 1.0, sq))
     # 2 atan2(|u|, w) is accurate at both ends, unlike acos(w) near w = 1.
     safe_w = xp.where(small, w, 1.0)
     series = 2.0 / safe_w * (1.0 - sq / (3.0 * safe_w * safe_w))
-    scale = xp.where(small, series, 2.0 * xp.arctan2(s, w) / s)
-    return scale * u
+    half_angle = _atan2_float32(s, w) if xp is jnp and w.dtype == jnp.float32 else xp.arctan2(s, w)
+    scale = xp.where(small, series, 2.0 * half_angle / s)
+    return (scale * x, scale * y, scale * z)
+
+
+def rminus_parts(q: tuple, base: tuple) -> tuple:
+    """:func:`rminus` of component tuples."""
+    return log_parts(product(conjugate_parts(base), q))
+
+
+def rplus_parts(base: tuple, v: tuple) -> tuple:
+    """:func:`rplus` of component tuples."""
+    return normalize_parts(product(base, exp_parts(v)))
+
+
+def _atan2_float32(y: jax.Array, x: jax.Array) -> jax.Array:
+    """``atan2(y, x)`` for ``y, x >= 0`` (not both 0) in float32 arithmetic alone (Cephes' atanf
+    reduction and polynomial, within 2 ulp): XLA's CPU ``atan2`` is a scalar call, 16 ns an element
+    on the development machine, and the decoders take millions of logs."""
+    swap = y > x
+    big = jnp.maximum(jnp.maximum(y, x), jnp.finfo(jnp.float32).tiny)
+    r = jnp.minimum(y, x) / big  # in [0, 1]
+    upper = r > 0.41421356  # tan(pi / 8)
+    t = jnp.where(upper, (r - 1.0) / (r + 1.0), r)
+    z = t * t
+    poly = (((8.05374449538e-2 * z - 1.38776856032e-1) * z + 1.99777106478e-1) * z - 3.33329491539e-1) * z * t + t
+    angle = jnp.where(upper, 0.78539816339 + poly, poly)
+    return jnp.where(swap, 1.57079632679 - angle, angle)
 
 
 def to_matrix(q: jax.Array) -> jax.Array:

@@ -13,7 +13,7 @@ import jaxmoc
 from jaxmoc.bitstream import container_version, pack, unpack
 from jaxmoc.codec import BoundedSettings, decode, decode_bounded, encode_bounded, read_sections
 from jaxmoc.codec.bounded import analytic_steps, lever_arms, motion_of, read_bounded
-from jaxmoc.codec.tracks import synthesize_group
+from jaxmoc.codec.programs import TrackStore, decode_windows, whole_clip
 from jaxmoc.errors import InvalidMotionError, InvalidSettingsError, JmocFormatError
 from jaxmoc.kinematics import reference_positions
 from jaxmoc.skeleton import Motion
@@ -123,12 +123,10 @@ Frame Time: 0.01
 def test_float32_decode_agrees_with_the_encoders_float64_reconstruction(encoded):
     m, ref, enc = encoded["walk", 0.1]
     stored = read_bounded(*read_sections(enc.data))
-    group = stored.layout.groups[1]  # the rotations
     coarse = np.asarray(stored.coarse[1], np.float64)
     details = tuple(np.asarray(d, np.float64) for d in stored.details[1])
-    float64 = np.stack(list(_synthesize_numpy(coarse, details, m.num_frames)))
-    synthesize = jax.jit(synthesize_group, static_argnums=(2, 3))
-    float32 = np.asarray(synthesize(stored.coarse[1], stored.details[1], m.num_frames, group.space))
+    float64 = np.stack(list(_synthesize_numpy(coarse, details, m.num_frames)), axis=1)  # (T, J, 4)
+    float32 = whole_clip(stored)["rotations"]  # the decoder's program (every joint of the walk has 3 channels)
     # the same rotations to 1e-5 rad (1e-3 cm on a 1 m lever): the bound survives another machine
     from jaxmoc import quaternions as quat
 
@@ -147,19 +145,23 @@ def _synthesize_numpy(coarse, details, length):
 def test_the_decoder_vmaps_over_clips_and_differentiates_in_the_coefficients(encoded):
     _, _, enc = encoded["run", 1.0]
     stored = read_bounded(*read_sections(enc.data))
-    # three joints' tracks of the 141-frame run: the property does not need every joint
-    coarse, details = stored.coarse[1][:3], tuple(d[:3] for d in stored.details[1])
-    length = stored.layout.frames
+    store = TrackStore.of([stored])
+    n = stored.layout.frames
 
     @jax.jit
-    def one(c, d):
-        return synthesize_group(c, d, length, "quaternion")
+    def decode(arrays, starts):
+        return decode_windows(arrays, store.rows, store.lengths, jnp.zeros_like(starts), starts,
+                              structure=store.structure, window=16, positions=True)
 
-    two = jax.jit(jax.vmap(one))(jnp.stack([coarse, 2 * coarse]), tuple(jnp.stack([d, d]) for d in details))
-    np.testing.assert_allclose(np.asarray(two[0]), np.asarray(one(coarse, details)), atol=1e-6)
-    np.testing.assert_allclose(np.asarray(two[1]), np.asarray(one(2 * coarse, details)), atol=1e-6)
-    grad = jax.jit(jax.grad(lambda c: jnp.sum(one(c, details)[:, :, 1])))(coarse)
-    assert np.all(np.isfinite(np.asarray(grad))) and np.any(np.asarray(grad) != 0)
+    arrays = jax.tree.map(jnp.asarray, store.arrays)
+    two = decode(arrays, jnp.array([0, n - 16], jnp.int32))
+    whole = whole_clip(stored)
+    for start, rotations in zip((0, n - 16), np.asarray(two["rotations"])):  # each window, the same frames
+        np.testing.assert_allclose(rotations, whole["rotations"][start : start + 16], atol=2e-6)
+    # a gradient with respect to a stored coefficient: how much each decoded point moves
+    grad = jax.jit(jax.grad(lambda a: jnp.sum(decode(a, jnp.array([0], jnp.int32))["positions"][..., 1])))(arrays)
+    g = np.asarray(grad["coarse"][1])
+    assert np.all(np.isfinite(g)) and np.any(g != 0)
 
 
 def test_the_file_is_version_2_and_says_what_it_is(encoded):
@@ -172,14 +174,32 @@ def test_the_file_is_version_2_and_says_what_it_is(encoded):
         jaxmoc.codec.read(enc.data)  # no trajectories to edit or solve
 
 
+def _distortion(a, b):
+    a, b = a.reshape(len(a), -1), b.reshape(len(b), -1)
+    return 100 * np.linalg.norm(a - b) / np.linalg.norm(a - a.mean(axis=0))
+
+
 def test_the_version_1_fixture_decodes_as_before():
-    """A PGA/IK file written by the version-1 codec (tests/data), and its decode at that time."""
+    """A PGA/IK file written by the version-1 codec (tests/data; the walk's first 256 frames), and
+    its decode at that time. The stored trajectories decode exactly on any CPU; the IK's inner
+    joints do not (its null space: other CPUs' float rounding leads the solve to other poses with
+    the same end points, up to 3 cm apart, see the README), so they are held to what the codec
+    promises of them, the distortion and the worst point against the original."""
     data = (ROOT / "tests" / "data" / "v1_walk_256.jmoc").read_bytes()
     expected = np.load(ROOT / "tests" / "data" / "v1_walk_256_decoded.npz")["positions"]
     assert container_version(data) == 1
     decoded = decode(data)
     assert decoded.meta["representation"] == "pga"
-    np.testing.assert_allclose(np.asarray(jaxmoc.global_positions(decoded.motion)), expected, atol=1e-4)
+    positions = np.asarray(jaxmoc.global_positions(decoded.motion))
+    cm = decoded.motion.skeleton.cm_per_unit
+    np.testing.assert_allclose(positions[:, 0], expected[:, 0], atol=1e-4)  # the root: a stored trajectory
+    original = reference_positions(jaxmoc.load(jaxmoc.sample_path("walk")))[:256]
+    assert _distortion(original, positions) == pytest.approx(_distortion(original, expected), abs=0.1)
+    worst = np.linalg.norm(original - positions, axis=-1).max() * cm
+    assert worst == pytest.approx(np.linalg.norm(original - expected, axis=-1).max() * cm, abs=0.5)
+    # the end joints land where the stored trajectories put them, on any CPU, to the solve's reach
+    ends = list(decoded.end_points)
+    assert np.linalg.norm(positions[:, ends] - expected[:, ends], axis=-1).max() * cm < 0.5
 
 
 def corrupt_cases(data):
@@ -308,3 +328,157 @@ def test_a_window_outside_the_clip_is_refused(encoded, frames):
     _, _, enc = encoded["walk", 1.0]
     with pytest.raises(InvalidMotionError, match="frames"):
         jaxmoc.decompress(enc.data, frames=frames)
+
+
+# -- batch decoding: programs that do not depend on the clip (jaxmoc.codec.programs, jaxmoc.batch)
+
+def _same_rotations(a, b, atol=2e-5):
+    """``a`` and ``b`` ``(..., 4)`` the same rotations (q and -q alike)."""
+    assert np.abs(np.abs(np.sum(a * b, axis=-1)) - 1).max() < atol
+
+
+def _programs():
+    from jaxmoc.cache import ExecutableStats
+
+    return ExecutableStats.built + ExecutableStats.loaded
+
+
+@pytest.mark.parametrize("name", [f[0] for f in FAMILIES])
+def test_batch_decoding_equals_per_file_decoding(encoded, name):
+    """Every family (ASF dofs projected in the program, animated translations, End Sites): the
+    batch's rotations, root and FK positions are the per-file decode's, for three files at once."""
+    files = [encoded[name, bound][2].data for bound in BOUNDS]
+    batch = jaxmoc.decode_batch(files, positions=True)
+    for i, data in enumerate(files):
+        motion = jaxmoc.decompress(data)
+        n = motion.num_frames
+        assert batch["frames"][i] == n and batch["rotations"].shape[1] == n
+        _same_rotations(batch["rotations"][i], motion.rotations)
+        cm = motion.skeleton.cm_per_unit
+        assert np.abs(batch["root"][i] - motion.root_positions).max() * cm < 1e-4
+        reference = reference_positions(motion)
+        # FK in float32 in the program (float64 for the reference): a few ulps of the motion's extent
+        float32_fk = 1e-4 + 4 * np.finfo(np.float32).eps * np.abs(reference).max() * cm
+        assert np.abs(batch["positions"][i] - reference).max() * cm < float32_fk
+
+
+@pytest.fixture(scope="module")
+def walk_cuts():
+    """The walk cut to ten lengths in two length buckets (129..256 and 257..512 frames: 6 and 7
+    pyramid levels), error-bounded at 2 cm with the closed loop's shortest search."""
+    walk = jaxmoc.load(jaxmoc.sample_path("walk"))
+    quick = BoundedSettings(2.0, search_steps=0, track_factors=(), rounding_passes=())
+    lengths = [130, 151, 199, 230, 256, 300, 333, 400, 471, 512]
+    return walk, lengths, [encode_bounded(walk.slice(0, n), quick).data for n in lengths]
+
+
+def test_windows_and_clip_lengths_build_one_program_per_bucket(encoded, walk_cuts):
+    """50 random windows of one clip, and ten clips of different lengths (two buckets), equal the
+    same frames of the whole decode and build no more programs than the buckets."""
+    _, _, enc = encoded["walk", 1.0]
+    whole = jaxmoc.decompress(enc.data)
+    clips = jaxmoc.ClipSet([enc.data])
+    starts = np.random.default_rng(0).integers(0, whole.num_frames - 64 + 1, 50)
+    before = _programs()
+    windows = clips.windows(np.zeros(50, int), starts, 64, positions=True)
+    reference = reference_positions(whole)
+    for b, start in enumerate(starts):
+        _same_rotations(windows["rotations"][b], whole.rotations[start : start + 64])
+        assert np.abs(windows["positions"][b] - reference[start : start + 64]).max() * whole.skeleton.cm_per_unit < 1e-4
+    assert _programs() - before <= 1  # one program for every window of this length and batch
+    walk, lengths, files = walk_cuts
+    before = _programs()
+    decoded = [jaxmoc.decompress(data) for data in files]
+    assert [m.num_frames for m in decoded] == lengths
+    assert _programs() - before <= 2  # the two buckets' whole-clip programs at most (the encoder built them)
+    batch = jaxmoc.decode_batch(files)
+    for i, m in enumerate(decoded):
+        _same_rotations(batch["rotations"][i, : lengths[i]], m.rotations)
+        # past its end a clip repeats its last frame
+        np.testing.assert_array_equal(batch["root"][i, lengths[i] :], np.broadcast_to(
+            batch["root"][i, lengths[i] - 1], batch["root"][i, lengths[i] :].shape))
+
+
+def test_a_window_may_not_leave_its_clip(encoded):
+    _, _, enc = encoded["walk", 1.0]
+    clips = jaxmoc.ClipSet([enc.data])
+    for start in (-1, 1247 - 63):
+        with pytest.raises(jaxmoc.JaxmocError, match="not inside the clip's 0..1247"):
+            clips.windows([0], [start], 64)
+    with pytest.raises(jaxmoc.JaxmocError, match="one skeleton"):
+        jaxmoc.decode_batch([enc.data, encoded["run", 1.0][2].data])
+    with pytest.raises(jaxmoc.JaxmocError, match=".jmoc bytes or a path"):
+        jaxmoc.decode_batch([None])
+
+
+@pytest.fixture(scope="module")
+def library_of_cuts(walk_cuts, tmp_path_factory):
+    from jaxmoc.library import write_library
+
+    _, lengths, files = walk_cuts
+    path = tmp_path_factory.mktemp("library") / "cuts.jmlib"
+    write_library(path, [(f"cut{n}", f"cut{n}.bvh", data) for n, data in zip(lengths, files)])
+    return path
+
+
+def test_library_windows_and_the_sampler(library_of_cuts, walk_cuts):
+    """Library.windows decodes what each clip's file decodes; the sampler is deterministic for a
+    seed, covers every clip and never crosses a clip's end."""
+    _, lengths, files = walk_cuts
+    lib = jaxmoc.Library(library_of_cuts)
+    windows = lib.windows(["cut130", "cut512"], [66, 448], 64)
+    _same_rotations(windows["rotations"][0], jaxmoc.decompress(files[0]).rotations[66:130])
+    _same_rotations(windows["rotations"][1], jaxmoc.decompress(files[-1]).rotations[448:512])
+    sampler = jaxmoc.WindowSampler(lib, 100, 32, seed=7, batches=12)
+    again = jaxmoc.WindowSampler(library_of_cuts, 100, 32, seed=7, batches=12, prefetch=0)
+    batches = list(sampler)
+    assert len(batches) == 12
+    seen = set()
+    for i, (batch, other) in enumerate(zip(batches, again)):
+        for key in ("rotations", "root", "clip", "start"):
+            np.testing.assert_array_equal(batch[key], other[key])
+        assert batch["rotations"].shape == (32, 100, 31, 4) and batch["root"].shape == (32, 100, 3)
+        frames = np.asarray(lengths)[batch["clip"]]
+        assert np.all(batch["start"] >= 0) and np.all(batch["start"] + 100 <= frames)
+        seen |= set(batch["clip"].tolist())
+    assert seen == set(range(len(lengths)))
+    np.testing.assert_array_equal(sampler[3]["start"], batches[3]["start"])  # random access: the same batch
+    assert not np.array_equal(jaxmoc.WindowSampler(lib, 100, 32, seed=8)[0]["start"], batches[0]["start"])
+    b = batches[0]  # a window is its clip's frames
+    clip = int(b["clip"][0])
+    _same_rotations(b["rotations"][0], jaxmoc.decompress(files[clip]).rotations[b["start"][0] : b["start"][0] + 100])
+
+
+ISA_SCRIPT = """
+import sys, numpy as np, jaxmoc
+from jaxmoc.codec import decode
+out = {}
+for name in sys.argv[2:]:
+    m = decode(open(name, "rb").read()).motion
+    out[name] = np.asarray(jaxmoc.global_positions(m), np.float64) * m.skeleton.cm_per_unit
+np.savez(sys.argv[1], *[out[n] for n in sys.argv[2:]])
+"""
+
+
+def test_decodes_agree_across_cpu_code_paths(encoded, tmp_path):
+    """The same files decoded under XLA's SSE4.2 and AVX2 code paths: error-bounded within 1e-4 cm
+    at every point; PGA/IK as the version-1 fixture test holds it (see there)."""
+    import os
+    import subprocess
+    import sys
+
+    bounded = tmp_path / "walk.jmoc"
+    bounded.write_bytes(encoded["walk", 1.0][2].data)
+    pga = ROOT / "tests" / "data" / "v1_walk_256.jmoc"
+    results = []
+    for isa in ("SSE4_2", "AVX2"):
+        env = dict(os.environ, XLA_FLAGS=f"--xla_cpu_max_isa={isa}")
+        out = tmp_path / f"{isa}.npz"
+        subprocess.run([sys.executable, "-c", ISA_SCRIPT, str(out), str(bounded), str(pga)], env=env, check=True,
+                       timeout=600)
+        results.append(np.load(out))
+    (a_bounded, a_pga), (b_bounded, b_pga) = [(r["arr_0"], r["arr_1"]) for r in results]
+    assert np.abs(a_bounded - b_bounded).max() < 1e-4
+    original = reference_positions(jaxmoc.load(jaxmoc.sample_path("walk")))[:256]
+    assert _distortion(original, a_pga) == pytest.approx(_distortion(original, b_pga), abs=0.1)
+    np.testing.assert_allclose(a_pga[:, 0], b_pga[:, 0], atol=1e-4)  # the root's stored trajectory

@@ -7,8 +7,9 @@
 * :mod:`~jaxmoc.codec.header`: the ``META`` JSON and the ``SKEL`` text;
 * :mod:`~jaxmoc.codec.encoder`: split -> model -> tracks -> entropy (DESIGN.md §1);
 * :mod:`~jaxmoc.codec.bounded`: the error-bounded representation (every joint's rotation, a step
-  per joint from an error budget, closed loop), and :mod:`~jaxmoc.codec.tracks`, its pure-JAX
-  track synthesis;
+  per joint from an error budget, closed loop), and :mod:`~jaxmoc.codec.programs`, its pure-JAX
+  decoding programs that do not depend on the clip (windows and batches, one program per
+  structure and length bucket);
 * :mod:`~jaxmoc.codec.decoder`: codes -> pyramids -> tracks (:func:`read`) -> IK in PGA
   coordinates (:mod:`jaxmoc.ik`) -> Motion (:func:`reconstruct`).
 

@@ -50,7 +50,6 @@ from .budget import FrameErrors
 from .header import (LIMITS, MAX_COORDINATE, check_limits, parse_skeleton_text, read_sections, read_skeleton,
                      require, skeleton_text)
 from .layout import Layout, default_levels, split_motion
-from .tracks import synthesize_groups
 
 __all__ = ["BoundedSettings", "BoundedEncoded", "lever_arms", "analytic_steps", "encode_bounded", "read_bounded",
            "decode_bounded", "max_error_cm", "REPRESENTATION"]
@@ -659,8 +658,8 @@ def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
         # a forged step can make any number: no coefficient of motion capture is this large
         require(all(np.all(np.isfinite(v)) and (not v.size or np.abs(v).max() <= MAX_COORDINATE) for v in values),
                 path, meta_offset, "quantization steps make coefficients out of range")
-        coarse.append(jnp.asarray(values[0], jnp.float32))
-        details.append(tuple(jnp.asarray(v, jnp.float32) for v in values[1:]))
+        coarse.append(np.asarray(values[0], np.float32))
+        details.append(tuple(np.asarray(v, np.float32) for v in values[1:]))
     return BoundedStored(skeleton, frame_time, meta, layout, tuple(coarse), tuple(details), animated,
                          with_translations)
 
@@ -673,17 +672,17 @@ def decode_bounded(data: bytes, path=None, frames: tuple[int, int] | None = None
 
 
 def motion_of(stored: BoundedStored, frames: tuple[int, int] | None = None) -> Motion:
-    """Synthesize the tracks (or frames ``[a, b)`` of them) and assemble the motion in the source's
-    channel layout."""
-    layout = stored.layout
-    if frames is not None:
-        frames = check_frames(frames, layout.frames)
-    groups = synthesize_groups(stored.coarse, stored.details, layout.frames, tuple(g.space for g in layout.groups),
-                               frames)
-    decoded = {g.name: np.asarray(x, np.float64) for g, x in zip(layout.groups, groups)}
-    animated = stored.animated
-    root = decoded["root"][0]
-    rotations = np.swapaxes(decoded["rotations"], 0, 1)
-    translations = np.swapaxes(decoded["translations"], 0, 1) if animated else None
-    return _decoded_motion(stored.skeleton, stored.frame_time, stored.has_translations, animated, root, rotations,
-                           translations)
+    """Synthesize the tracks (or frames ``[a, b)`` of them) by the program of the clip's length
+    bucket (and the window's: :mod:`jaxmoc.codec.programs`) and assemble the motion in the
+    source's channel layout."""
+    from .programs import frame_range
+
+    decoded = frame_range(stored, *(check_frames(frames, stored.layout.frames) if frames is not None
+                                    else (0, stored.layout.frames)))
+    root = np.asarray(decoded["root"], np.float64)
+    rotations = quat.make_continuous(quat.normalize(np.asarray(decoded["rotations"], np.float64)), axis=0)
+    full = None
+    if stored.has_translations:
+        full = local_translations(stored.skeleton.offsets, len(root), stored.animated,
+                                  np.asarray(decoded["translations"], np.float64) if stored.animated else None)
+    return Motion(stored.skeleton, stored.frame_time, root, rotations, full)
