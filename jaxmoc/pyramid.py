@@ -297,7 +297,13 @@ def span_sizes(window: int, levels: int) -> tuple[int, ...]:
     sizes = [2 * ((window + 2) // 2)]
     for _ in range(levels):
         sizes.append(2 * ((sizes[-1] // 2 + 6) // 2))  # the finer span's half, its 3 shifts and 4 neighbours
-    return tuple(sizes)
+    # the levels past the finest UNROLLED_LEVELS all take the largest of their sizes, so that one
+    # scanned step computes them all (XLA compiles it once: 3 bodies, not one per level)
+    return tuple(sizes[:UNROLLED_LEVELS]) + (sizes[UNROLLED_LEVELS],) * (len(sizes) - UNROLLED_LEVELS)
+
+
+#: Levels (the finest) synthesized by steps of their own; the coarser ones share one scanned step.
+UNROLLED_LEVELS = 2
 
 
 def _stencil_weights(m: jax.Array, coarse: jax.Array, dtype) -> jax.Array:
@@ -405,23 +411,38 @@ def synthesize_rows(coarse: jax.Array, details: tuple[jax.Array, ...], length, s
         exp_at_ = lambda base, v: jnp.stack(quat.rplus_parts(tuple(base), tuple(v)))  # noqa: E731
     else:
         log_at_, exp_at_ = (lambda base, x: x - base), (lambda base, v: base + v)
-    for i, d in enumerate(details):
-        level = levels - 1 - i
-        half = sizes[level] // 2
-        m = firsts[level] // 2 + jnp.arange(half)  # the odd samples, and the coarse samples before them
-        shift = firsts[level] // 2 - firsts[level + 1]  # 0 (at the clip's start), 1 or 2
+
+    def finer(current, d, first, below, coarse_count):
+        """One level finer: ``2 * len(d)`` samples from the span at ``below`` (``current``)."""
+        half = d.shape[0]
+        m = first // 2 + jnp.arange(half)  # the odd samples, and the coarse samples before them
+        shift = first // 2 - below  # 0 (at the clip's start), 1 or 2
         padded = jnp.concatenate([current[:, :1], current], axis=1)  # neighbour m - 1 of sample 0 (weight 0)
         shifted = jnp.where(shift == 0, padded[:, : half + 4],
                             jnp.where(shift == 1, padded[:, 1 : half + 5], padded[:, 2 : half + 6]))
         neighbours = [shifted[:, k : k + half] for k in range(4)]  # coarse samples m - 1 .. m + 2
         base = neighbours[1]
-        weights = _stencil_weights(m, counts[level + 1], coarse.dtype).T  # (4, half)
+        weights = _stencil_weights(m, coarse_count, coarse.dtype).T  # (4, half)
         weights = weights.reshape(weights.shape + (1,) * (coarse.ndim - 2))
         # the base's own tangent is zero: three logs, not four
         tangent = sum(weights[k][None] * log_at_(base, neighbours[k]) for k in (0, 2, 3))
         pred = exp_at_(base, tangent)
         odd = exp_at_(pred, jnp.moveaxis(d, -1, 0))
-        current = jnp.stack([base, odd], axis=2).reshape((base.shape[0], 2 * half) + base.shape[2:])
+        return jnp.stack([base, odd], axis=2).reshape((base.shape[0], 2 * half) + base.shape[2:])
+
+    scanned = max(levels - UNROLLED_LEVELS, 0)  # the coarse levels: one shape, one compiled step
+    if scanned:
+        order = range(levels - 1, levels - 1 - scanned, -1)  # the levels they make, coarse to fine
+
+        def step(current, level_data):
+            return finer(current, *level_data), None
+
+        current, _ = jax.lax.scan(step, current, (jnp.stack(details[:scanned]), jnp.stack([firsts[lv] for lv in order]),
+                                                  jnp.stack([firsts[lv + 1] for lv in order]),
+                                                  jnp.stack([counts[lv + 1] for lv in order])))
+    for i in range(scanned, levels):
+        level = levels - 1 - i
+        current = finer(current, details[i], firsts[level], firsts[level + 1], counts[level + 1])
     out = jnp.moveaxis(current, 0, -1)
     return jax.lax.dynamic_slice_in_dim(out, start - firsts[0], window, axis=0)
 

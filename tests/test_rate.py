@@ -72,12 +72,16 @@ def test_no_target_is_a_usage_error(walk):
 
 
 def test_trials_left_undecoded_could_not_have_won(chosen):
-    assert any(not t["decoded"] for t in chosen.trials)  # this search leaves one (measured: trial 4 of 6)
+    """A trial is decoded exactly when its file could still win: smaller than the best passing
+    file so far. (Whether this search meets such a trial depends on the CPU's IK floats, so the
+    rule is checked both ways on whatever trials it made.)"""
     best = None
     for t in chosen.trials:
         if not t["decoded"]:
             assert best is not None and t["bytes"] >= best and t["distortion"] is None and t["ok"] is None
-        elif t["ok"]:
+            continue
+        assert best is None or t["bytes"] < best, t  # decoded: it could have won
+        if t["ok"]:
             best = t["bytes"] if best is None else min(best, t["bytes"])
 
 
