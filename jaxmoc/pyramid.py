@@ -299,6 +299,8 @@ def span_sizes(window: int, levels: int) -> tuple[int, ...]:
         sizes.append(2 * ((sizes[-1] // 2 + 6) // 2))  # the finer span's half, its 3 shifts and 4 neighbours
     # the levels past the finest UNROLLED_LEVELS all take the largest of their sizes, so that one
     # scanned step computes them all (XLA compiles it once: 3 bodies, not one per level)
+    if len(sizes) <= UNROLLED_LEVELS:
+        return tuple(sizes)
     return tuple(sizes[:UNROLLED_LEVELS]) + (sizes[UNROLLED_LEVELS],) * (len(sizes) - UNROLLED_LEVELS)
 
 

@@ -147,19 +147,22 @@ def test_the_decoder_vmaps_over_clips_and_differentiates_in_the_coefficients(enc
     stored = read_bounded(*read_sections(enc.data))
     store = TrackStore.of([stored])
     n = stored.layout.frames
+    starts = jnp.array([0, n - 16], jnp.int32)
 
-    @jax.jit
-    def decode(arrays, starts):
+    def decode(arrays):  # two windows of the pure decode (vmapped over them)
         return decode_windows(arrays, store.rows, store.lengths, jnp.zeros_like(starts), starts,
-                              structure=store.structure, window=16, positions=True)
+                              structure=store.structure, window=16)
 
     arrays = jax.tree.map(jnp.asarray, store.arrays)
-    two = decode(arrays, jnp.array([0, n - 16], jnp.int32))
+    # one program: the windows and, with respect to every stored coefficient, how much they move
+    def loss(a):
+        decoded = decode(a)
+        return jnp.sum(decoded["rotations"][..., 1]), decoded
+
+    (_, two), grad = jax.jit(jax.value_and_grad(loss, has_aux=True))(arrays)
     whole = whole_clip(stored)
     for start, rotations in zip((0, n - 16), np.asarray(two["rotations"])):  # each window, the same frames
-        np.testing.assert_allclose(rotations, whole["rotations"][start : start + 16], atol=2e-6)
-    # a gradient with respect to a stored coefficient: how much each decoded point moves
-    grad = jax.jit(jax.grad(lambda a: jnp.sum(decode(a, jnp.array([0], jnp.int32))["positions"][..., 1])))(arrays)
+        _same_rotations(rotations, whole["rotations"][start : start + 16])
     g = np.asarray(grad["coarse"][1])
     assert np.all(np.isfinite(g)) and np.any(g != 0)
 
@@ -426,27 +429,28 @@ def test_library_windows_and_the_sampler(library_of_cuts, walk_cuts):
     seed, covers every clip and never crosses a clip's end."""
     _, lengths, files = walk_cuts
     lib = jaxmoc.Library(library_of_cuts)
-    windows = lib.windows(["cut130", "cut512"], [66, 448], 64)
+    # 32 windows: the batch size the sampler below uses, so one program serves both
+    windows = lib.windows(["cut130", "cut512"] * 16, [66, 448] * 16, 64)
     _same_rotations(windows["rotations"][0], jaxmoc.decompress(files[0]).rotations[66:130])
     _same_rotations(windows["rotations"][1], jaxmoc.decompress(files[-1]).rotations[448:512])
-    sampler = jaxmoc.WindowSampler(lib, 100, 32, seed=7, batches=12)
-    again = jaxmoc.WindowSampler(library_of_cuts, 100, 32, seed=7, batches=12, prefetch=0)
+    sampler = jaxmoc.WindowSampler(lib, 64, 32, seed=7, batches=12)
+    again = jaxmoc.WindowSampler(library_of_cuts, 64, 32, seed=7, batches=12, prefetch=0)
     batches = list(sampler)
     assert len(batches) == 12
     seen = set()
     for i, (batch, other) in enumerate(zip(batches, again)):
         for key in ("rotations", "root", "clip", "start"):
             np.testing.assert_array_equal(batch[key], other[key])
-        assert batch["rotations"].shape == (32, 100, 31, 4) and batch["root"].shape == (32, 100, 3)
+        assert batch["rotations"].shape == (32, 64, 31, 4) and batch["root"].shape == (32, 64, 3)
         frames = np.asarray(lengths)[batch["clip"]]
-        assert np.all(batch["start"] >= 0) and np.all(batch["start"] + 100 <= frames)
+        assert np.all(batch["start"] >= 0) and np.all(batch["start"] + 64 <= frames)
         seen |= set(batch["clip"].tolist())
     assert seen == set(range(len(lengths)))
     np.testing.assert_array_equal(sampler[3]["start"], batches[3]["start"])  # random access: the same batch
-    assert not np.array_equal(jaxmoc.WindowSampler(lib, 100, 32, seed=8)[0]["start"], batches[0]["start"])
+    assert not np.array_equal(jaxmoc.WindowSampler(lib, 64, 32, seed=8)[0]["start"], batches[0]["start"])
     b = batches[0]  # a window is its clip's frames
     clip = int(b["clip"][0])
-    _same_rotations(b["rotations"][0], jaxmoc.decompress(files[clip]).rotations[b["start"][0] : b["start"][0] + 100])
+    _same_rotations(b["rotations"][0], jaxmoc.decompress(files[clip]).rotations[b["start"][0] : b["start"][0] + 64])
 
 
 ISA_SCRIPT = """
@@ -461,8 +465,9 @@ np.savez(sys.argv[1], *[out[n] for n in sys.argv[2:]])
 
 
 def test_decodes_agree_across_cpu_code_paths(encoded, tmp_path):
-    """The same files decoded under XLA's SSE4.2 and AVX2 code paths: error-bounded within 1e-4 cm
-    at every point; PGA/IK as the version-1 fixture test holds it (see there)."""
+    """The same files decoded under XLA's SSE4.2 code path (a subprocess) and this machine's own
+    (AVX2 or wider, in this process): error-bounded within 1e-4 cm at every point; PGA/IK as the
+    version-1 fixture test holds it (see there)."""
     import os
     import subprocess
     import sys
@@ -470,15 +475,15 @@ def test_decodes_agree_across_cpu_code_paths(encoded, tmp_path):
     bounded = tmp_path / "walk.jmoc"
     bounded.write_bytes(encoded["walk", 1.0][2].data)
     pga = ROOT / "tests" / "data" / "v1_walk_256.jmoc"
-    results = []
-    for isa in ("SSE4_2", "AVX2"):
-        env = dict(os.environ, XLA_FLAGS=f"--xla_cpu_max_isa={isa}")
-        out = tmp_path / f"{isa}.npz"
-        subprocess.run([sys.executable, "-c", ISA_SCRIPT, str(out), str(bounded), str(pga)], env=env, check=True,
-                       timeout=600)
-        results.append(np.load(out))
-    (a_bounded, a_pga), (b_bounded, b_pga) = [(r["arr_0"], r["arr_1"]) for r in results]
-    assert np.abs(a_bounded - b_bounded).max() < 1e-4
-    original = reference_positions(jaxmoc.load(jaxmoc.sample_path("walk")))[:256]
-    assert _distortion(original, a_pga) == pytest.approx(_distortion(original, b_pga), abs=0.1)
-    np.testing.assert_allclose(a_pga[:, 0], b_pga[:, 0], atol=1e-4)  # the root's stored trajectory
+    env = dict(os.environ, XLA_FLAGS="--xla_cpu_max_isa=SSE4_2")
+    out = tmp_path / "sse.npz"
+    subprocess.run([sys.executable, "-c", ISA_SCRIPT, str(out), str(bounded), str(pga)], env=env, check=True,
+                   timeout=600)
+    other = np.load(out)
+    here = [np.asarray(jaxmoc.global_positions(m), np.float64) * m.skeleton.cm_per_unit
+            for m in (decode(bounded.read_bytes()).motion, decode(pga.read_bytes()).motion)]
+    assert np.abs(other["arr_0"] - here[0]).max() < 1e-4
+    walk = jaxmoc.load(jaxmoc.sample_path("walk"))
+    original = reference_positions(walk)[:256] * walk.skeleton.cm_per_unit  # cm, as the decodes above
+    assert _distortion(original, other["arr_1"]) == pytest.approx(_distortion(original, here[1]), abs=0.1)
+    np.testing.assert_allclose(other["arr_1"][:, 0], here[1][:, 0], atol=1e-4)  # the root's stored trajectory
