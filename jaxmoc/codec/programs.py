@@ -28,8 +28,8 @@ from ..kinematics import Kinematics
 from ..pyramid import span_rows, synthesize_rows
 from ..skeleton import Skeleton
 
-__all__ = ["MIN_BUCKET", "length_bucket", "batch_bucket", "Structure", "TrackStore", "decode_windows", "decode_rows",
-           "gather_rows", "program", "run", "frame_range", "whole_clip", "TILE", "TILES_PER_CALL"]
+__all__ = ["MIN_BUCKET", "length_bucket", "Structure", "TrackStore", "decode_windows", "decode_rows",
+           "gather_rows", "program", "run", "frame_range", "whole_clip", "TILE", "TILES_PER_CALL", "WINDOW_BATCH"]
 
 #: The fewest frames a program is built for: shorter clips and windows share it.
 MIN_BUCKET = 16
@@ -38,11 +38,6 @@ MIN_BUCKET = 16
 def length_bucket(frames: int, smallest: int = MIN_BUCKET) -> int:
     """The power of two (at least ``smallest``) a clip of ``frames`` or a window is padded to."""
     return max(smallest, 1 << max(int(frames) - 1, 0).bit_length())
-
-
-def batch_bucket(count: int) -> int:
-    """Clips or windows per call, padded to a power of two so that batch sizes share programs."""
-    return 1 << max(int(count) - 1, 0).bit_length()
 
 
 def _projection(skeleton: Skeleton):
@@ -294,14 +289,19 @@ def program(structure: Structure, signature, window: int, positions: bool = Fals
     return executable("bounded-windows", fn, signature, static=(structure, window, positions))
 
 
+#: Windows per call of a window program (one alone is a call of its own): a batch of any size, split
+#: among the stores of its clips' structures, takes a fixed program per structure and window length.
+WINDOW_BATCH = 64
+
+
 def run(store: TrackStore, clips, starts, window: int, positions: bool = False, batch: int | None = None) -> dict:
     """Windows ``[starts[i], starts[i] + window)`` of ``clips[i]``: rows gathered on the host,
-    decoded by :func:`program` ``batch`` windows a call (default: the count's
-    :func:`batch_bucket`, one call): NumPy arrays."""
+    decoded by :func:`program` ``batch`` windows a call (default: :data:`WINDOW_BATCH`, or 1 for
+    one window): NumPy arrays."""
     clips = np.asarray(clips, np.int32).reshape(-1)
     starts = np.asarray(starts, np.int32).reshape(-1)
     count = len(clips)
-    batch = batch_bucket(count) if batch is None else batch
+    batch = (1 if count == 1 else WINDOW_BATCH) if batch is None else batch
     parts = []
     for at in range(0, count, batch):
         c, s = clips[at : at + batch], starts[at : at + batch]
