@@ -24,8 +24,8 @@ def load_data():
 #: The longest test files (measured), started first. The research notebook (the longest test)
 #: follows the research tests, whose executables it finds in the persistent compilation cache;
 #: the other notebooks run last, once the tests have filled the cache with what they use.
-FIRST = ["test_research.py", "03_research", "test_bounded.py", "test_codec.py", "test_api.py", "test_rate.py",
-         "test_cli.py"]
+FIRST = ["test_research.py", "03_research", "test_bounded.py", "test_batch.py", "test_codec.py", "test_api.py",
+         "test_rate.py", "test_cli.py"]
 #: Test files that run on one worker, by group name (they share in-memory executables).
 SHARED_WORKER = {"test_codec.py": "codec", "test_api.py": "codec", "test_rate.py": "codec"}
 
