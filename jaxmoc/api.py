@@ -8,15 +8,19 @@ no target encodes with the settings as given.
 from __future__ import annotations
 
 import dataclasses
+import math
+import numbers
+import os
 import time
 
 from .codec import CodecSettings, Encoded, decode, decompress, encode
+from .codec.header import check_limits
 from .evaluation import measure
 from .errors import JaxmocError
 from .rate import PLANNED_TRIALS, OnTrial, choose_bound, choose_settings
 from .skeleton import Motion
 
-__all__ = ["REPRESENTATIONS", "compress", "decompress", "encode_motion", "evaluate", "settings_with"]
+__all__ = ["REPRESENTATIONS", "check_target_values", "check_targets", "compress", "decompress", "encode_motion", "evaluate", "settings_with"]
 
 
 def settings_with(settings: CodecSettings | None, overrides: dict) -> CodecSettings:
@@ -52,11 +56,18 @@ def encode_motion(motion: Motion, settings: CodecSettings | None = None, *, fixe
     Returns an :class:`~jaxmoc.codec.Encoded` or :class:`~jaxmoc.codec.BoundedEncoded` (both have
     ``data``, ``representation`` and ``encode_s``).
     """
+    if not isinstance(motion, Motion):
+        hint = f"jaxmoc.load({str(motion)!r})" if isinstance(motion, (str, os.PathLike)) else "jaxmoc.load(path)"
+        raise JaxmocError(f"expected a jaxmoc.Motion (read one with {hint}), got {type(motion).__name__}")
     if representation not in REPRESENTATIONS:
         raise JaxmocError(f"representation must be one of {', '.join(REPRESENTATIONS)}, got {representation!r}")
+    if settings is not None and not isinstance(settings, CodecSettings):
+        raise JaxmocError(f"settings must be a jaxmoc.CodecSettings, got {type(settings).__name__}")
     settings = settings or CodecSettings()
     targets = dict(target_distortion=target_distortion, max_error_cm=max_error_cm,
                    max_end_joint_error_cm=max_end_joint_error_cm)
+    check_limits(motion)  # a motion no file holds is refused before the targets' own checks
+    check_targets(motion, **targets)
     if all(v is None for v in targets.values()):
         if representation == "bounded":
             raise JaxmocError("an error-bounded file needs a bound: give max_error_cm",
@@ -99,6 +110,38 @@ def encode_motion(motion: Motion, settings: CodecSettings | None = None, *, fixe
     if not candidates:
         raise refusals[0]
     return min(candidates, key=lambda e: len(e.data) - e.shared_bytes)
+
+
+def check_target_values(**targets) -> None:
+    """Refuse a target (``target_distortion=``, ...; None: not given) that is not a positive finite number."""
+    from .errors import InvalidSettingsError
+
+    for name, value in targets.items():
+        if value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, numbers.Real) or not (math.isfinite(value) and value > 0):
+            flag = "--" + name.replace("_", "-")
+            raise InvalidSettingsError(f"{name} must be a positive number, got {value!r}",
+                                       cli=f"{flag} must be a positive number, got {value!r}")
+
+
+def check_targets(motion: Motion, **targets) -> None:
+    """Refuse, before any work, a target that is not a positive finite number, and a distortion
+    target for a clip whose distortion is undefined (it does not move: DESIGN.md §4's denominator
+    is about zero, see :func:`jaxmoc.metrics.spread_cm`)."""
+    from .errors import InvalidMotionError
+    from .kinematics import reference_positions
+    from .metrics import MIN_SPREAD_CM, spread_cm
+
+    check_target_values(**targets)
+    if targets.get("target_distortion") is not None:
+        spread = spread_cm(reference_positions(motion), motion.skeleton.cm_per_unit)
+        if spread < MIN_SPREAD_CM:
+            raise InvalidMotionError(
+                f"this clip barely moves (its points spread {spread:.2g} cm about their mean, under {MIN_SPREAD_CM} cm): "
+                "its distortion is undefined; give max_error_cm instead",
+                cli=f"this clip barely moves (its points spread {spread:.2g} cm about their mean, under {MIN_SPREAD_CM} "
+                    "cm): its distortion is undefined; give --max-error-cm CM instead")
 
 
 def _keeps_bound(motion: Motion, data: bytes, max_error_cm: float) -> bool:

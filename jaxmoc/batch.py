@@ -145,9 +145,9 @@ def _bytes(clip) -> bytes:
     if isinstance(clip, (bytes, bytearray, memoryview)):
         return bytes(clip)
     if isinstance(clip, (str, Path)):
-        from .io import check_input
+        from .io import read_input_bytes
 
-        return check_input(clip).read_bytes()
+        return read_input_bytes(clip)
     raise JaxmocError(f"a clip is .jmoc bytes or a path to a .jmoc file, got {type(clip).__name__}")
 
 

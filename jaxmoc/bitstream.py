@@ -39,6 +39,13 @@ MAGIC = b"JMOC"
 VERSION = 3
 VERSIONS = (1, 2, 3)
 MAX_SECTION_BYTES = 1 << 28
+#: A compressed section may inflate to at most this many times its stored size (or to
+#: :data:`MIN_EXPANSION_CAP` bytes, whichever is more). A moving clip's code section inflates 20
+#: to 100 times; a clip that stands still (pyramid details all zero) 1:7,000 with LZMA, more with
+#: bz2, which the encoder then does not pick (it picks the smallest form within this cap). A header
+#: claiming more is a decompression bomb, refused before anything is inflated.
+MAX_EXPANSION = 20_000
+MIN_EXPANSION_CAP = 1 << 20
 _LZMA_FILTERS = [{"id": lzma.FILTER_LZMA2, "preset": 9 | lzma.PRESET_EXTREME}]
 _SECTION_HEADER = struct.Struct("<4sBII")
 
@@ -71,9 +78,15 @@ def _compressed_form(payload: bytes) -> tuple[int, bytes]:
     method, stored = 0, payload
     for m, (compress, _) in _compressors().items():
         candidate = compress(payload)
-        if len(candidate) < len(stored):
+        # a form the reader would refuse as a bomb is not a form (only a clip still for hours comes near)
+        if len(candidate) < len(stored) and _within_expansion(len(payload), len(candidate)):
             method, stored = m, candidate
     return method, stored
+
+
+def _within_expansion(raw_len: int, stored_len: int) -> bool:
+    """Whether a section of ``stored_len`` bytes may inflate to ``raw_len`` (see :data:`MAX_EXPANSION`)."""
+    return raw_len <= max(MIN_EXPANSION_CAP, MAX_EXPANSION * stored_len)
 
 
 def pack(sections: list[tuple[bytes, bytes]], version: int = 1) -> bytes:
@@ -161,6 +174,9 @@ def unpack(data: bytes, path=None) -> dict[bytes, tuple[bytes, int]]:
         if raw_len > MAX_SECTION_BYTES:
             raise JmocFormatError(path, offset + 9, f"section {tag!r} claims {raw_len} raw bytes, "
                                   f"more than the limit of {MAX_SECTION_BYTES}")
+        if method != 0 and not _within_expansion(raw_len, stored_len):
+            raise JmocFormatError(path, offset + 9, f"section {tag!r} claims {raw_len} raw bytes from {stored_len} "
+                                  f"stored, more than 1:{MAX_EXPANSION}: a forged header (a decompression bomb)")
         stored = data[start : start + stored_len]
         if method == 0:
             payload = stored

@@ -9,16 +9,20 @@ bad path fails at once and no output is left behind.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import math
 import os
 import re
 import sys
+import threading
 import time
 import unicodedata
+import warnings
 from pathlib import Path
 
 from .cache import enable_compilation_cache
-from .errors import JaxmocError
+from .errors import INTERRUPTED, InvalidMotionError, JaxmocError, check_interrupted, exit_interrupted
 
 __all__ = ["main"]
 
@@ -69,14 +73,39 @@ def _output(path, force: bool, inputs=(), verb: str | None = None) -> Path:
     return path
 
 
+def _skeleton(args, inputs) -> Path | None:
+    """The ``--skeleton`` ASF, checked: a readable file, given for at least one AMC among ``inputs``."""
+    if not getattr(args, "skeleton", None):
+        return None
+    skeleton = _input(args.skeleton)
+    if not any(Path(p).suffix.lower() == ".amc" for p in inputs):
+        raise JaxmocError(f"--skeleton {args.skeleton}: no input is an AMC file (a BVH file holds its own skeleton)")
+    return skeleton
+
+
 def _load(path, skeleton):
+    """The motion at ``path``; ``skeleton`` is the ASF of AMC files (a BVH file holds its own)."""
     from .io import load
 
-    return load(path, skeleton)
+    return load(path, skeleton if Path(path).suffix.lower() == ".amc" else None)
+
+
+#: The longest error line printed: a message quoting a forged file's token is cut here.
+MAX_LINE = 1000
+#: What a terminal would obey rather than show: controls, line separators, bidirectional overrides.
+_UNSHOWN = re.compile("[\x00-\x1f\x7f-\x9f\u2028\u2029\u202a-\u202e\u2066-\u2069]")
+
+
+def shown(text) -> str:
+    """``text`` as a terminal should print it: each control or bidirectional character escaped
+    (``\\x1b``, ``\\u202e``), so that text from a file cannot move the cursor, ring, or reorder the line."""
+    return _UNSHOWN.sub(lambda m: f"\\x{ord(m.group()):02x}" if ord(m.group()) < 256 else f"\\u{ord(m.group()):04x}",
+                        str(text))
 
 
 def _one_line(message: str) -> str:
-    return re.sub(r"\s*[\r\n]+\s*", " ", message).strip()
+    line = shown(re.sub(r"\s*[\r\n]+\s*", " ", message).strip())
+    return line if len(line) <= MAX_LINE else line[: MAX_LINE - 25] + f"... ({len(line):,} characters)"
 
 
 def _os_error(e: OSError) -> str:
@@ -104,6 +133,19 @@ def _error_line(e: BaseException, source=None) -> str:
     return f"jaxmoc: error: {_one_line(message)}"
 
 
+@contextlib.contextmanager
+def _about(source):
+    """Errors about a motion, which name no file (too many joints, a NaN, a clip too still for a
+    distortion target), name ``source``, the file the work is on."""
+    try:
+        yield
+    except InvalidMotionError as e:
+        text = e.for_cli()
+        if text.startswith(str(source)):
+            raise
+        raise InvalidMotionError(f"{source}: {text}") from None
+
+
 def _progress_bar(args, label: str, total=None):
     """The command's progress line (stderr, on a terminal only, never with ``--quiet``)."""
     from .progress import Progress
@@ -114,6 +156,7 @@ def _progress_bar(args, label: str, total=None):
 def _trial_note(progress, prefix: str = ""):
     """An ``on_trial`` callback for rate control that shows each trial on the progress line."""
     def on_trial(trial: dict, planned: int) -> None:
+        check_interrupted()  # an interrupt that was swallowed stops the search at its next trial
         measured = f"d {trial['distortion']:.2f}" if trial.get("distortion") is not None else "not smaller: not decoded"
         text = f"{prefix}trial {trial['index']}/~{planned} ({trial['representation']}, {trial['bytes']} B, {measured})"
         if prefix:  # a multi-file bar counts files; the trials go in its note
@@ -168,14 +211,26 @@ def _compress_motion(motion, args, on_trial=None):
 
 
 def _targets(args) -> dict:
-    return dict(target_distortion=args.target_distortion, max_error_cm=args.max_error_cm,
-                max_end_joint_error_cm=args.max_end_joint_error_cm)
+    """The targets given, each checked (a positive finite number) before any work."""
+    from .api import check_target_values
+
+    targets = dict(target_distortion=args.target_distortion, max_error_cm=args.max_error_cm,
+                   max_end_joint_error_cm=args.max_end_joint_error_cm)
+    check_target_values(**targets)
+    return targets
+
+
+def _json_line(row: dict) -> str:
+    """A row as one line of JSON: a measure that is undefined (a NaN, as the distortion of a clip
+    that does not move) or infinite is null, as JSON has no NaN."""
+    return json.dumps({k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in row.items()},
+                      allow_nan=False)
 
 
 def _jobs(args, verb: str, suffix_of) -> list[tuple[Path, Path]]:
     """``(input, output)`` pairs of a one-file (``IN OUT``) or many-file (``IN... --output-dir DIR``)
     call, every path checked before any work. ``suffix_of(input)`` is the output suffix in a folder."""
-    skeleton = _input(args.skeleton) if getattr(args, "skeleton", None) else None
+    skeleton = _skeleton(args, args.paths if args.output_dir is not None else args.paths[:1])
     if args.output_dir is None:
         if len(args.paths) != 2:
             raise JaxmocError(f"{verb} takes IN OUT, or IN... --output-dir DIR (got {len(args.paths)} paths)")
@@ -205,15 +260,17 @@ def _each(args, jobs, work) -> int:
     command; with many it is printed (one line, naming the file) and the others go on, and the
     status is 2 if any failed. Each output is written atomically, so none is ever half-written."""
     many = args.output_dir is not None
+    made = _MadeFolder(args.output_dir) if many else None
     if many:
-        Path(args.output_dir).mkdir(parents=True, exist_ok=True)  # checked by _jobs: it can be made
+        made.make()
     progress = _progress_bar(args, args.command, len(jobs) if many else None)
     failed = 0
     for i, (source, out) in enumerate(jobs):
         if many:
             progress.update(i, note=source.name)
         try:
-            line = work(source, out, progress, f"{source.name}: " if many else "")
+            with _about(source):
+                line = work(source, out, progress, f"{source.name}: " if many else "")
         except Exception as e:  # with many files, one file's failure, whatever it is, spares the others
             progress.clear()
             if not many:
@@ -223,8 +280,12 @@ def _each(args, jobs, work) -> int:
             continue
         except KeyboardInterrupt:
             progress.clear()
+            if many and not i - failed:
+                made.undo()
             raise
         progress.print(line)
+    if many and failed == len(jobs):
+        made.undo()  # nothing written: the folders made for it go too
     if many:
         progress.update(len(jobs), note=f"{len(jobs) - failed} written" + (f", {failed} failed" if failed else ""))
     progress.close()
@@ -235,8 +296,9 @@ def _compress(args) -> int:
     from .io import atomic_write
     from .metrics import compression_ratio
 
-    skeleton = _input(args.skeleton) if args.skeleton else None
+    _targets(args)  # checked before the paths' work
     jobs = _jobs(args, "compress", lambda source: ".jmoc")
+    skeleton = _skeleton(args, [source for source, _ in jobs])
 
     def work(source, out, progress, prefix):
         motion = _load(source, skeleton)
@@ -256,13 +318,13 @@ def _require_asf(meta, path, out) -> None:
 
 def _decompress(args) -> int:
     from .codec import decode, read_sections
-    from .io import save
+    from .io import read_input_bytes, save
 
     contents, headers = {}, {}  # each .jmoc is read once (they are small) and its header checked before any decode
 
     def header(path):
         if path not in headers:
-            contents[path] = path.read_bytes()
+            contents[path] = read_input_bytes(path)
             headers[path] = read_sections(contents[path], path)[1]
         return headers[path]
 
@@ -288,7 +350,10 @@ _TABLE = [("file", "{}"), ("frames", "{}"), ("representation", "{}"), ("geodesic
 
 def _print_table(rows, columns=_TABLE):
     heads = [h for h, _ in columns]
-    cells = [[fmt.format(r[h]) if r.get(h) is not None else "-" for h, fmt in columns] for r in rows]
+    def cell(value, fmt):  # an undefined measure (a NaN) or none at all: "-"
+        return "-" if value is None or (isinstance(value, float) and not math.isfinite(value)) else shown(fmt.format(value))
+
+    cells = [[cell(r.get(h), fmt) for h, fmt in columns] for r in rows]
     widths = [max([len(h)] + [len(c[i]) for c in cells]) for i, h in enumerate(heads)]
     print("  ".join(h.ljust(w) for h, w in zip(heads, widths)))
     for c in cells:
@@ -298,8 +363,9 @@ def _print_table(rows, columns=_TABLE):
 def _eval(args) -> int:
     from .api import evaluate
 
+    _targets(args)
     files = [_input(path) for path in args.files]
-    skeleton = _input(args.skeleton) if args.skeleton else None
+    skeleton = _skeleton(args, files)
     plot = _output(args.plot, args.force, (*files, skeleton), "eval --plot") if args.plot else None
     rows = []
     settings, fixed = _settings(args)
@@ -309,11 +375,12 @@ def _eval(args) -> int:
         motion = _load(path, skeleton)
         overrides = {f: getattr(settings, f) for f in fixed}
         row = {"file": str(path)}
-        row.update(evaluate(motion, representation=args.representation, on_trial=_trial_note(progress, f"{path.name}: "),
-                            **_targets(args), **overrides))
+        with _about(path):
+                row.update(evaluate(motion, representation=args.representation,
+                                on_trial=_trial_note(progress, f"{path.name}: "), **_targets(args), **overrides))
         rows.append(row)
         if args.json:
-            progress.print(json.dumps(row))
+            progress.print(_json_line(row))
     progress.update(len(files), note="done")
     progress.close()
     if not args.json:
@@ -324,6 +391,34 @@ def _eval(args) -> int:
         rate_distortion_figure(_load(files[0], skeleton), plot, force=args.force)
         print(f"rate-distortion picture written to {plot}")
     return 0
+
+
+class _MadeFolder:
+    """An output folder as a many-output verb makes it: :meth:`make` creates what is missing of
+    it, :meth:`undo` removes the files given and then each folder it made that is left empty, so
+    that a call that fails leaves nothing behind."""
+
+    def __init__(self, folder: Path):
+        self.folder, self.made = Path(folder), []
+
+    def make(self) -> None:
+        missing, p = [], self.folder
+        while not os.path.lexists(p) and p.parent != p:
+            missing.append(p)
+            p = p.parent
+        self.folder.mkdir(parents=True, exist_ok=True)  # checked by _check_folder: it can be made
+        self.made = missing  # innermost first
+
+    def undo(self, files=()) -> None:
+        for f in files:
+            with contextlib.suppress(OSError):
+                os.unlink(f)
+        for folder in self.made:
+            try:
+                folder.rmdir()  # only if empty: a file someone put there meanwhile stays
+            except OSError:
+                break
+        self.made = []
 
 
 def _check_folder(folder: Path, outputs, force: bool, inputs, verb: str | None = None) -> None:
@@ -343,16 +438,27 @@ def _check_folder(folder: Path, outputs, force: bool, inputs, verb: str | None =
     check_output(top, force=False, inputs=inputs)
 
 
+#: The file ``jaxmoc demo`` leaves in its output folder: a later demo may rewrite its outputs there.
+DEMO_MARKER = ".jaxmoc-demo"
+
+
 def _demo(args) -> int:
     from .codec import decode
     from .api import evaluate
     from .io import atomic_write, load, sample_path, save
 
+    from .api import check_target_values
+
+    check_target_values(target_distortion=args.target_distortion)
     folder = Path(args.output)
     source = sample_path("walk")
     jmoc = folder / "131_02_walk.jmoc"
     bvh = folder / "131_02_walk_decoded.bvh"
-    _check_folder(folder, (jmoc, bvh), args.force, (source,))
+    marker = folder / DEMO_MARKER
+    # the demo owns a folder it made (its marker inside): a second demo rewrites its own two files
+    force = args.force or (marker.is_file() and not marker.is_symlink())
+    _check_folder(folder, (jmoc, bvh), force, (source,))
+    made = not os.path.lexists(folder)
     motion = load(source)
     print(f"sample: {source} (CMU 131_02, {motion.num_frames} frames; data from mocap.cs.cmu.edu)")
     print(f"compressing with rate control to distortion <= {args.target_distortion} ...", flush=True)
@@ -363,13 +469,15 @@ def _demo(args) -> int:
     chosen = choose_settings(motion, args.target_distortion, None, on_trial=_trial_note(progress))
     progress.close()
     folder.mkdir(parents=True, exist_ok=True)
-    atomic_write(jmoc, chosen.encoded.data, force=args.force, inputs=(source,))
+    if made:  # a folder of the user's given with --output stays theirs
+        atomic_write(marker, "made by jaxmoc demo: the next demo rewrites its files here\n", inputs=(source,))
+    atomic_write(jmoc, chosen.encoded.data, force=force, inputs=(source,))
     print(f"  chose k = {chosen.encoded.settings.geodesics}, {chosen.encoded.settings.end_joints} end joints, "
           f"{chosen.encoded.settings.drop_levels} dropped levels, steps {chosen.encoded.settings.position_step_cm:.2f} cm / "
           f"{chosen.encoded.settings.rotation_step_deg:.2f} deg "
           f"({len(chosen.trials)} trials, {sum(t['decoded'] for t in chosen.trials)} decoded, {time.perf_counter() - start:.1f} s)")
     decoded = decode(chosen.encoded.data, jmoc)
-    save(decoded.motion, bvh, force=args.force, inputs=(source,))
+    save(decoded.motion, bvh, force=force, inputs=(source,))
     print(f"wrote {jmoc} ({len(chosen.encoded.data)} bytes) and {bvh}")
     s = chosen.encoded.settings
     row = {"file": source.name}
@@ -378,23 +486,51 @@ def _demo(args) -> int:
     return 0
 
 
+#: The largest offset an edit may move by, cm (a kilometre: anything more is a typing slip).
+MAX_EDIT_CM = 1e5
+
+
+def _edit_offset_cm(flag: str, values) -> list[float]:
+    """``DX DY DZ`` of an edit flag as finite numbers of cm within :data:`MAX_EDIT_CM`."""
+    out = []
+    for value in values:
+        try:
+            number = float(value)
+        except ValueError:
+            raise JaxmocError(f"{flag} {' '.join(map(str, values))}: {value!r} is not a number (cm)") from None
+        if not (math.isfinite(number) and abs(number) <= MAX_EDIT_CM):
+            raise JaxmocError(f"{flag} {' '.join(map(str, values))}: {value} cm is out of range "
+                              f"(a finite number within ±{MAX_EDIT_CM:.0f} cm)")
+        out.append(number)
+    return out
+
+
 def _edit(args) -> int:
     from . import editing
-    from .io import atomic_write, save
 
     if not (args.pin_feet or args.move or args.offset_root):
         raise JaxmocError("no edit given: use --pin-feet, --move NAME DX DY DZ or --offset-root DX DY DZ")
+    moves = [(name, _edit_offset_cm(f"--move {name}", values)) for name, *values in args.move or []]
+    root_offset = _edit_offset_cm("--offset-root", args.offset_root) if args.offset_root else None
+    if isinstance(args.blend, bool) or args.blend < 0:
+        raise JaxmocError(f"--blend must be a whole number of frames >= 0, got {args.blend}")
     source = _input(args.input)
     out = _output(args.output, args.force, (source,), "edit")
+    with _about(source):
+        return _edited(args, editing, source, out, moves, root_offset)
+
+
+def _edited(args, editing, source: Path, out: Path, moves, root_offset) -> int:
+    from .io import atomic_write, save
+
     stored = editing.load(source)
     _require_asf(stored.meta, source, out)
     cm = stored.skeleton.cm_per_unit
     frames = tuple(args.frames) if args.frames else None
-    for name, dx, dy, dz in args.move or []:
-        offset = [float(dx) / cm, float(dy) / cm, float(dz) / cm]
-        stored = editing.move_end_joint(stored, name, offset, frames, args.blend)
-    if args.offset_root:
-        stored = editing.offset_root(stored, [v / cm for v in args.offset_root], frames, args.blend)
+    for name, offset in moves:
+        stored = editing.move_end_joint(stored, name, [v / cm for v in offset], frames, args.blend)
+    if root_offset is not None:
+        stored = editing.offset_root(stored, [v / cm for v in root_offset], frames, args.blend)
     if args.pin_feet:
         stored = editing.pin_feet(stored)
     if out.suffix.lower() == ".jmoc":
@@ -411,16 +547,16 @@ def _view(args) -> int:
 
     source = _input(args.input)
     compare = _input(args.compare) if args.compare else None
-    skeleton = _input(args.skeleton) if args.skeleton else None
+    skeleton = _skeleton(args, [source] + ([compare] if compare else []))
     inputs = tuple(p for p in (source, compare, skeleton) if p is not None)
     out = _output(args.output or f"{source.stem}.html", args.force, inputs, "view")
     frames = tuple(args.frames) if args.frames else None
     page = view(source, compare, skeleton=skeleton, frames=frames, title=args.title,  # validated before it is written
                 error_scale_cm=args.error_scale)
     page.save(out, args.force, inputs=inputs)
-    shown = f"frames {frames[0]}..{frames[1] - 1}" if frames else "all frames"
+    which = f"frames {frames[0]}..{frames[1] - 1}" if frames else "all frames"
     against = f" against {compare}" if compare else ""
-    print(f"{source}{against} -> {out}: {out.stat().st_size} bytes, {shown}; open it in a browser (works offline)")
+    print(f"{source}{against} -> {out}: {out.stat().st_size} bytes, {which}; open it in a browser (works offline)")
     return 0
 
 
@@ -446,8 +582,9 @@ def _pack(args) -> int:
     from .library import check_clip_name, clip_name
     from .packing import PackJob, check_parts_folder, pack, parts_folder, require_dask
 
+    _targets(args)  # checked before the parts folder or a cluster exists
     sources = _motion_files(args.inputs)
-    skeleton = _input(args.skeleton) if args.skeleton else None
+    skeleton = _skeleton(args, sources)
     out = _output(args.output, args.force, (*sources, skeleton), "pack")
     check_parts_folder(out)
     if args.workers is not None and args.workers < 0:
@@ -536,13 +673,24 @@ def _unpack(args) -> int:
         folder = Path(args.output_dir)
         outputs = [folder / (c.name + (".amc" if c.format == "asf" else ".bvh")) for c in infos]
         _check_folder(folder, outputs, args.force, (source,), "decompress")
-        folder.mkdir(parents=True, exist_ok=True)
+        for c in infos:  # every clip's bytes, index entry and header checked before anything is written
+            lib.check(c.name)
+        made = _MadeFolder(folder)
+        made.make()
         progress = _progress_bar(args, "unpack", len(infos))
-        for i, (c, out) in enumerate(zip(infos, outputs)):
-            progress.update(i, note=c.name)
-            decoded = lib.decode(c.name, tuple(args.frames) if args.frames else None)
-            written = save(decoded.motion, out, force=args.force, inputs=(source,))
-            progress.print(f"{c.name} -> {', '.join(map(str, written))}: {decoded.motion.num_frames} frames")
+        new_files = []  # what this call wrote where nothing was: removed if a later clip fails
+        try:
+            for i, (c, out) in enumerate(zip(infos, outputs)):
+                progress.update(i, note=c.name)
+                decoded = lib.decode(c.name, tuple(args.frames) if args.frames else None)
+                existed = {p for p in (out, out.with_suffix(".asf")) if os.path.lexists(p)}
+                written = save(decoded.motion, out, force=args.force, inputs=(source,))
+                new_files += [p for p in written if p not in existed]
+                progress.print(f"{c.name} -> {', '.join(map(str, written))}: {decoded.motion.num_frames} frames")
+        except BaseException:
+            progress.clear()
+            made.undo(new_files)
+            raise
         progress.update(len(infos), note="done")
         progress.close()
     return 0
@@ -556,7 +704,7 @@ def _info_jmoc(path) -> None:
 
 def _info(args) -> int:
     files = [_input(path) for path in args.files]
-    skeleton = _input(args.skeleton) if args.skeleton else None
+    skeleton = _skeleton(args, files)
     for path in files:
         if path.suffix.lower() == ".jmoc":
             _info_jmoc(path)
@@ -622,7 +770,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pin-feet", action="store_true", help="hold each foot still while it is on the ground")
     p.add_argument("--move", nargs=4, action="append", metavar=("NAME", "DX", "DY", "DZ"),
                    help="translate an end joint's path by DX DY DZ cm (over --frames)")
-    p.add_argument("--offset-root", nargs=3, type=float, metavar=("DX", "DY", "DZ"), help="move the whole body, cm")
+    p.add_argument("--offset-root", nargs=3, metavar=("DX", "DY", "DZ"), help="move the whole body, cm")
     p.add_argument("--frames", nargs=2, type=int, metavar=("START", "STOP"), help="frame range of --move/--offset-root")
     p.add_argument("--blend", type=int, default=10, help="frames to ease in and out of the range (default 10)")
     p.add_argument("--force", action="store_true", help="overwrite the output")
@@ -678,19 +826,62 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _on_interrupt(signum, frame):
+    if INTERRUPTED.is_set():  # a second Ctrl-C: stop now (every output is written atomically: none is half-made)
+        exit_interrupted()
+    INTERRUPTED.set()  # kept even where the exception below is swallowed (see jaxmoc.errors)
+    raise KeyboardInterrupt
+
+
+def _unraisable(hook):
+    """A ``sys.unraisablehook`` that drops the interrupts Python swallowed (in a garbage collector's
+    callback, say): :data:`INTERRUPTED` keeps them, and the next write or trial acts on them."""
+    def drop_interrupts(unraisable):
+        if not isinstance(unraisable.exc_value, KeyboardInterrupt):
+            hook(unraisable)
+    return drop_interrupts
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    """Run the command line on ``argv``; the exit status: 0, 2 (an error, one line on stderr) or 130 (Ctrl-C)."""
+    import signal
+
+    INTERRUPTED.clear()
+    previous, hook = None, sys.unraisablehook
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    if in_main_thread:  # until the heavy imports are done, Ctrl-C stops at once: an interrupt inside an
+        previous = signal.signal(signal.SIGINT, exit_interrupted)  # extension's import becomes a traceback
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        import jax  # noqa: F401  (and NumPy: what every verb imports, whose import an interrupt would break)
+
+        if in_main_thread:
+            signal.signal(signal.SIGINT, _on_interrupt)
+            sys.unraisablehook = _unraisable(hook)
         if args.command not in ("info", "ls"):
             enable_compilation_cache()
-        return args.run(args)
-    except (JaxmocError, OSError) as e:
+        with warnings.catch_warnings():  # numpy's overflow warnings would break the one-line contract
+            warnings.simplefilter("ignore", RuntimeWarning)
+            code = args.run(args)
+        check_interrupted()
+        return code
+    except BaseException as e:
+        # an interrupt may surface as another exception (an extension module's import fails on it)
+        if isinstance(e, KeyboardInterrupt) or INTERRUPTED.is_set():
+            print("jaxmoc: interrupted", file=sys.stderr)
+            return 130
+        if not isinstance(e, (JaxmocError, OSError, MemoryError)):
+            raise
+        if isinstance(e, MemoryError):
+            e = JaxmocError(f"out of memory{': ' + str(e) if str(e) else ''}")
         print(_error_line(e), file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("jaxmoc: interrupted", file=sys.stderr)
-        return 130
+    finally:
+        INTERRUPTED.clear()  # a later call in this process starts afresh
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+            sys.unraisablehook = hook
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ import numpy as np
 from .codec import Stored, encode, read, reconstruct, settings_of
 from .pga import PoseModel
 from .errors import JaxmocError
+from .io import read_input_bytes
 from .metrics import contact_frames, contact_runs, lowest_points
 from .skeleton import Motion
 
@@ -34,10 +35,7 @@ __all__ = ["load", "blend_weights", "move_end_joint", "offset_root", "pin_feet",
 
 def load(path) -> Stored:
     """Read a ``.jmoc`` file into its editable, stored form."""
-    path = Path(path)
-    if not path.exists():
-        raise JaxmocError(f"{path}: no such file")
-    return read(path.read_bytes(), path)
+    return read(read_input_bytes(path), path)
 
 
 def blend_weights(num_frames: int, frames: tuple[int, int], blend: int) -> np.ndarray:

@@ -3,8 +3,29 @@
 from __future__ import annotations
 
 import os
+import threading
 
-__all__ = ["JaxmocError", "MotionFormatError", "JmocFormatError", "InvalidMotionError", "InvalidSettingsError"]
+__all__ = ["JaxmocError", "MotionFormatError", "JmocFormatError", "InvalidMotionError", "InvalidSettingsError",
+           "INTERRUPTED", "check_interrupted", "exit_interrupted"]
+
+#: Set by the command line's Ctrl-C handler. Python drops an exception raised inside a garbage
+#: collector's callback (JAX has one), so an interrupt can vanish mid-run: every write checks this.
+INTERRUPTED = threading.Event()
+
+
+def exit_interrupted(signum=None, frame=None) -> None:
+    """Say ``jaxmoc: interrupted`` and stop at once, with status 130: the command line's Ctrl-C
+    handler while nothing can have been written (its start, its imports)."""
+    import sys
+
+    sys.stderr.write("jaxmoc: interrupted\n")
+    os._exit(130)
+
+
+def check_interrupted() -> None:
+    """Raise :class:`KeyboardInterrupt` if Ctrl-C was pressed, even if its exception was swallowed."""
+    if INTERRUPTED.is_set():
+        raise KeyboardInterrupt
 
 
 class JaxmocError(Exception):

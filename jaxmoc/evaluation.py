@@ -46,7 +46,7 @@ def measure(motion: Motion, data: bytes, decoded: Decoded, original_positions=No
         "ratio": metrics.compression_ratio(motion.num_frames, s.num_channels, size),
         "bits_per_frame": metrics.bits_per_frame(size, motion.num_frames),
         "kbit_per_s": metrics.kbit_per_second(size, motion.num_frames, motion.frame_time),
-        "distortion": metrics.distortion(a, b),
+        "distortion": metrics.distortion(a, b, s.cm_per_unit),  # NaN (undefined) for a clip that does not move
         "mean_error_cm": all_err["mean_cm"],
         "max_error_cm": all_err["max_cm"],
         "end_joint_mean_error_cm": end_err["mean_cm"],

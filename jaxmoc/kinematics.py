@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import quaternions as quat
-from .skeleton import Motion, Skeleton
+from .skeleton import Motion, Skeleton, tree_depths
 
 __all__ = ["Kinematics", "global_positions", "motion_global_positions", "reference_positions"]
 
@@ -46,9 +46,7 @@ class Kinematics(eqx.Module):
         ``(S,)``, with ``offsets`` ``(J, 3)`` and ``end_sites`` ``(S, 3)`` as given (arrays of
         any kind, traced ones too: the structure is static, the lengths data)."""
         parents = np.asarray(parents)
-        depth = np.zeros(len(parents), np.int64)
-        for j in range(1, len(parents)):
-            depth[j] = depth[parents[j]] + 1
+        depth = tree_depths(parents)
         order = np.argsort(depth, kind="stable")
         position = np.empty_like(order)
         position[order] = np.arange(len(order))

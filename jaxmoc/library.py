@@ -28,8 +28,11 @@ The index: ``{"format": 1 or 2, "skeletons": [{"offset", "length", "crc32"}], "m
 "skeleton_at", "model", "model_at", "offset", "length", "crc32"}]}``; ``skeleton`` is an index
 into ``skeletons`` and ``skeleton_at`` the position of the ``SKEL`` section among the clip's
 sections; ``model`` an index into ``models`` and ``model_at`` its section's position (both
-absent where the clip's model is its own). Every blob's CRC-32 is in the index (and in the blob: each
-is a checked container), so a corrupt clip is refused by name while the others read.
+absent where the clip's model is its own). Every blob's SHA-256 is in the index (``"sha256"``, hex;
+libraries before it hold only ``"crc32"``, which, a blob being a container that ends in its own
+CRC-32, is the same constant for every blob and binds nothing), so a corrupt clip, or an entry
+pointing at another clip's bytes, is refused by name while the others read; a clip's frames,
+format and representation are checked against its own header when it is read.
 """
 
 from __future__ import annotations
@@ -40,7 +43,9 @@ import io
 import json
 import os
 import struct
+import re
 import threading
+import unicodedata
 import zlib
 from pathlib import Path
 
@@ -62,19 +67,39 @@ SKEL = b"SKEL"
 MODL = b"MODL"
 
 
+#: What no clip name holds: path separators, controls (C0, C1), line separators, bidirectional overrides.
+_NOT_IN_NAMES = re.compile("[/\\\\\x00-\x1f\x7f-\x9f\u2028\u2029\u202a-\u202e\u2066-\u2069]")
+
+
 def check_clip_name(name) -> str | None:
-    """Why ``name`` cannot name a clip (it becomes a file name when unpacked), or None."""
+    """Why ``name`` cannot name a clip (it becomes a file name when unpacked), or None. Two names
+    that are one as a case-blind, normalizing disk sees them (:func:`name_key`) cannot be two clips."""
     if not isinstance(name, str) or not name or name in (".", ".."):
         return f"clip name {name!r} is empty or a folder's"
-    if any(c in name for c in "/\\") or any(ord(c) < 32 or ord(c) == 127 for c in name):
-        return f"clip name {name!r} holds a path separator or a control character"
+    if _NOT_IN_NAMES.search(name):
+        return f"clip name {ascii(name)} holds a path separator or a control character"
     return None
 
 
+def name_key(name: str) -> str:
+    """What two clip names must not share: a case-blind disk would unpack both to one file."""
+    return unicodedata.normalize("NFC", name).casefold()
+
+
 def _digest(data: bytes) -> int:
-    """A blob's checksum in the index: CRC-32 (corruption, not forgery, is what it guards
-    against; the index itself is covered by SHA-256 in the footer)."""
+    """A blob's CRC-32 in the index, as libraries have always stored it. A blob is a container
+    that ends in its own CRC-32, so this is the same constant for every blob: it binds nothing.
+    Kept so that older readers read new libraries; :func:`_sha256` is what binds an entry to its bytes."""
     return zlib.crc32(data)
+
+
+def _sha256(data: bytes) -> str:
+    """A blob's SHA-256 in the index (hex): an entry pointing at another clip's bytes is refused."""
+    return hashlib.sha256(data).hexdigest()
+
+
+#: A valid index inflates about 5 to 10 times; one inflating more than this is refused (a bomb).
+MAX_INDEX_EXPANSION = 64
 
 
 def library_bytes(clips) -> bytes:
@@ -91,9 +116,9 @@ def library_bytes(clips) -> bytes:
     for name, source, data in clips:
         if (why := check_clip_name(name)) is not None:
             raise JaxmocError(f"{source}: {why}")
-        if name.casefold() in seen:  # a case-blind disk would unpack both to one file
+        if name_key(name) in seen:  # a case-blind disk would unpack both to one file
             raise JaxmocError(f"{source}: a second clip named {name!r}; every clip of a library needs its own name")
-        seen.add(name.casefold())
+        seen.add(name_key(name))
         _, meta = read_sections(data, source)
         records = stored_sections(data, source)  # sections as stored: copied, never recompressed
         tags = [record[0] for record in records]
@@ -105,14 +130,15 @@ def library_bytes(clips) -> bytes:
             if record not in by_record:
                 blob = assemble([record], 1)
                 by_record[record] = (len(shared[tag]), blob)
-                shared[tag].append({"offset": len(out), "length": len(blob), "crc32": _digest(blob)})
+                shared[tag].append({"offset": len(out), "length": len(blob), "crc32": _digest(blob),
+                                    "sha256": _sha256(blob)})
                 out += blob
             places[tag] = (by_record[record][0], tags.index(tag))
         blob = assemble([r for r in records if r[0] not in places], container_version(data))
         entry = {"name": name, "source": source, "format": meta["format"], "representation": meta["representation"],
                  "frames": int(meta["frames"]), "frame_time": float(meta["frame_time"]),
                  "skeleton": places[SKEL][0], "skeleton_at": places[SKEL][1],
-                 "offset": len(out), "length": len(blob), "crc32": _digest(blob)}
+                 "offset": len(out), "length": len(blob), "crc32": _digest(blob), "sha256": _sha256(blob)}
         if MODL in places:  # absent: the clip's model is its own
             entry["model"], entry["model_at"] = places[MODL]
         if _rebuilt(blob, [(at, by_record[records[at]][1]) for _, at in places.values()], source) != bytes(data):
@@ -176,6 +202,8 @@ class ClipInfo:
     #: the shared pose model the clip uses (an index among the library's), or None: its own
     model: int | None = None
     model_at: int = dataclasses.field(default=0, repr=False)
+    #: the blob's SHA-256 (hex); None in libraries written before it was stored
+    sha256: str | None = dataclasses.field(default=None, repr=False)
 
     @property
     def frame_rate(self) -> float:
@@ -250,13 +278,17 @@ class Library:
             self._fail(offset, "the index is corrupt (checksum mismatch)")
         try:
             inflate = zlib.decompressobj()
-            text = inflate.decompress(raw, MAX_INDEX_BYTES)
-            if inflate.unconsumed_tail or not inflate.eof:
-                raise ValueError("the index inflates past its limit or is incomplete")
+            limit = min(MAX_INDEX_BYTES, max(1 << 20, MAX_INDEX_EXPANSION * len(raw)))
+            text = inflate.decompress(raw, limit)
+            if inflate.unconsumed_tail:
+                raise ValueError(f"the index inflates past {limit} bytes, {MAX_INDEX_EXPANSION} times its "
+                                 "size: a forged index")
+            if not inflate.eof:
+                raise ValueError("the index is incomplete")
             index = json.loads(text.decode("utf-8"))
             def blobs(entries):
                 return [(_whole(s["offset"], _HEADER.size, offset), _whole(s["length"], 1, offset),
-                         _whole(s["crc32"], 0, 2**32 - 1)) for s in entries]
+                         _whole(s["crc32"], 0, 2**32 - 1), _hex_digest(s.get("sha256"))) for s in entries]
 
             self._skeletons = blobs(index["skeletons"])
             self._models = blobs(index["models"]) if version >= 2 else []
@@ -266,7 +298,8 @@ class Library:
                               _whole(c["offset"], _HEADER.size, offset), _whole(c["length"], 1, offset),
                               _whole(c["skeleton_at"], 0, 64), _whole(c["crc32"], 0, 2**32 - 1),
                               *((None, 0) if version < 2 or c.get("model") is None else
-                                (_whole(c["model"], 0, len(self._models) - 1), _whole(c["model_at"], 0, 64))))
+                                (_whole(c["model"], 0, len(self._models) - 1), _whole(c["model_at"], 0, 64))),
+                              _hex_digest(c.get("sha256")))
                      for c in index["clips"]]
         except (ValueError, KeyError, TypeError, AttributeError, IndexError, OverflowError, RecursionError,
                 zlib.error) as e:
@@ -282,12 +315,13 @@ class Library:
             if any(o + n > offset for o, n in ranges):
                 self._fail(offset, f"the index places clip {c.name!r} outside the library's blobs")
         self._clips = {c.name: c for c in clips}
-        if len({name.casefold() for name in self._clips}) != len(clips):
-            self._fail(offset, "the index names a clip twice")
+        self._keys = {name_key(c.name): c.name for c in clips}
+        if len(self._keys) != len(clips):
+            self._fail(offset, "the index names a clip twice (perhaps in two Unicode spellings, or cases)")
 
-    def _blob(self, offset: int, length: int, checksum: int, what: str) -> bytes:
+    def _blob(self, offset: int, length: int, checksum: int, sha256: str | None, what: str) -> bytes:
         data = self._read_at(offset, length)
-        if _digest(data) != checksum:
+        if _digest(data) != checksum or (sha256 is not None and _sha256(data) != sha256):
             self._fail(offset, f"{what} (bytes {offset}..{offset + length}) is corrupt (checksum mismatch); "
                                "the other clips are unaffected")
         return data
@@ -309,19 +343,42 @@ class Library:
         return name in self._clips
 
     def info(self, name: str) -> ClipInfo:
+        """Clip ``name``'s entry (found in any Unicode spelling of the name: NFC or NFD)."""
         try:
-            return self._clips[name]
-        except KeyError:
+            return self._clips[name] if name in self._clips else self._clips[self._keys[name_key(name)]]
+        except (KeyError, TypeError, AttributeError):
             raise JaxmocError(f"{self._label}: no clip named {name!r} (it holds {len(self)}; `jaxmoc ls` lists them)") from None
 
     def jmoc(self, name: str) -> bytes:
         """The clip's ``.jmoc`` bytes, as its single-file compression wrote them."""
         c = self.info(name)
-        blob = self._blob(c.offset, c.length, c.crc32, f"clip {name!r}")
+        blob = self._blob(c.offset, c.length, c.crc32, c.sha256, f"clip {name!r}")
         inserts = [(c.skeleton_at, self._blob(*self._skeletons[c.skeleton], f"the skeleton of clip {name!r}"))]
         if c.model is not None:
             inserts.append((c.model_at, self._blob(*self._models[c.model], f"the pose model of clip {name!r}")))
-        return _rebuilt(blob, inserts, f"{self._label} (clip {name!r})")
+        where = f"{self._label} (clip {name!r})"
+        data = _rebuilt(blob, inserts, where)
+        self._check_entry(c, data, where)
+        return data
+
+    def _check_entry(self, c: ClipInfo, data: bytes, where: str) -> None:
+        """Refuse a clip whose bytes say other than its index entry (frames, format, representation)."""
+        from .codec import read_sections
+
+        _, meta = read_sections(data, where)
+        said = {"frames": c.frames, "format": c.format, "representation": c.representation}
+        found = {"frames": meta["frames"], "format": meta["format"], "representation": meta["representation"]}
+        for key in said:
+            if said[key] != found[key]:
+                self._fail(c.offset, f"the index says clip {c.name!r} has {key} {said[key]!r}, its bytes "
+                                     f"{found[key]!r}: the index does not match the clip")
+
+    def check(self, name: str) -> None:
+        """Check clip ``name`` as a decode would (its bytes, index entry, header and codes), without
+        decoding it: what ``unpack`` does for every clip before it writes any."""
+        from .codec import validate
+
+        validate(self.jmoc(name), f"{self._label} (clip {name!r})")
 
     def decode(self, name: str, frames: tuple[int, int] | None = None):
         """The clip decoded (:class:`~jaxmoc.codec.Decoded`), or frames ``a .. b-1`` of it."""
@@ -349,9 +406,8 @@ class Library:
         (B, T, M, 3) with positions, "frames", "clip", "start"}`` as :mod:`jaxmoc.batch` describes,
         ``"clip"`` holding indices into :attr:`names`."""
         index = {n: i for i, n in enumerate(self.names)}
-        for n in names:
-            self.info(n)  # an unknown name: one line saying which
-        return self.clip_set().windows([index[n] for n in names], starts, length, positions)
+        clips = [index[self.info(n).name] for n in names]  # an unknown name: one line saying which
+        return self.clip_set().windows(clips, starts, length, positions)
 
     def close(self) -> None:
         if self._owned and self._file is not None:
@@ -372,6 +428,13 @@ def _whole(value, low: int, high: int) -> int:
     return value
 
 
+def _hex_digest(value) -> str | None:
+    """An index's SHA-256 field: 64 lowercase hex digits, or None where absent (older libraries)."""
+    if value is not None and not (isinstance(value, str) and re.fullmatch("[0-9a-f]{64}", value)):
+        raise ValueError(f"{value!r} is not a SHA-256 digest")
+    return value
+
+
 def _positive(value) -> float:
     if type(value) not in (int, float) or not (value > 0 and value < float("inf")):
         raise ValueError(f"{value!r} is not a positive number")
@@ -385,5 +448,5 @@ def _text(value) -> str:
 
 
 def clip_name(path) -> str:
-    """A clip's name in a library: its file's name less the suffix."""
-    return Path(path).stem
+    """A clip's name in a library: its file's name less the suffix, in Unicode NFC."""
+    return unicodedata.normalize("NFC", Path(path).stem)

@@ -13,6 +13,8 @@ import numpy as np
 from .quaternions import array_namespace
 
 __all__ = [
+    "MIN_SPREAD_CM",
+    "spread_cm",
     "distortion",
     "distortion_array",
     "position_errors",
@@ -37,17 +39,30 @@ def distortion_array(original, decoded):
     return 100.0 * xp.linalg.norm(a - b) / xp.linalg.norm(a - xp.mean(a, axis=0, keepdims=True))
 
 
-def distortion(original: np.ndarray, decoded: np.ndarray) -> float:
+#: Below this spread (RMS distance of the points from their mean over time, in cm: a tenth of a
+#: millimetre, under any capture's noise) a clip does not move and its distortion is undefined.
+MIN_SPREAD_CM = 0.01
+
+
+def spread_cm(positions: np.ndarray, cm_per_unit: float) -> float:
+    """RMS over frames and points of ``A - E(A)`` for ``(T, M, 3)`` positions in file units, in cm:
+    the distortion's denominator per point and frame."""
+    a = np.asarray(positions, np.float64)
+    return float(np.sqrt(np.mean(np.sum((a - a.mean(axis=0)) ** 2, axis=-1))) * cm_per_unit)
+
+
+def distortion(original: np.ndarray, decoded: np.ndarray, cm_per_unit: float | None = None) -> float:
     """``100 ||A - A~|| / ||A - E(A)||`` for ``(T, M, 3)`` global positions (any unit), in float64.
 
-    A motionless original (zero spread) gives 0 when decoded exactly, else infinity."""
+    Undefined (NaN) for an original that does not move: zero spread, or with ``cm_per_unit``
+    given a spread under :data:`MIN_SPREAD_CM` (see :func:`spread_cm`)."""
     a = np.asarray(original, np.float64).reshape(len(original), -1)
     b = np.asarray(decoded, np.float64).reshape(len(decoded), -1)
     if a.shape != b.shape:
         raise ValueError(f"shapes differ: {a.shape} vs {b.shape}")
-    if np.linalg.norm(a - a.mean(axis=0, keepdims=True)) == 0:
-        return 0.0 if np.allclose(a, b) else float("inf")
-    return float(distortion_array(a, b))
+    still = (np.linalg.norm(a - a.mean(axis=0, keepdims=True)) == 0 if cm_per_unit is None
+             else spread_cm(original, cm_per_unit) < MIN_SPREAD_CM)
+    return float("nan") if still else float(distortion_array(a, b))
 
 
 def position_errors(original: np.ndarray, decoded: np.ndarray, cm_per_unit: float, points=None) -> dict:

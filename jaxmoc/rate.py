@@ -327,7 +327,7 @@ def choose_bound(motion: Motion, target_distortion: float | None = None, max_err
         if ok and (best is None or len(enc.data) < len(best[0].data)):
             best = (enc, d)
         if target_distortion is None or (ok and bound is not None and e >= bound) or not 0 < d < math.inf:
-            break  # done, or a motionless clip (d is 0 or infinite whatever the bound)
+            break  # done, or a motionless clip (d undefined or infinite whatever the bound)
         e *= 0.97 * target_distortion / max(d, 1e-12)
     if best is None:
         raise JaxmocError(f"no error bound tried reaches distortion {target_distortion} on this clip")

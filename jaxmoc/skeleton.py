@@ -8,13 +8,14 @@ distances in the file's own unit, public arrays in the file's joint order.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Sequence
 
 import numpy as np
 
 from .errors import InvalidMotionError
 
-__all__ = ["Skeleton", "Motion", "CM_PER_UNIT_CMU"]
+__all__ = ["Skeleton", "Motion", "CM_PER_UNIT_CMU", "FRAME_TIME_RANGE", "frame_time_problem", "tree_depths"]
 
 #: CMU's ASF/AMC length unit (and that of its BVH conversions): 1/0.45 inch, in centimetres.
 CM_PER_UNIT_CMU = 2.54 / 0.45
@@ -148,6 +149,10 @@ class Skeleton:
             and np.array_equal(self.end_site_parents, other.end_site_parents)
         )
 
+    def depths(self) -> np.ndarray:
+        """``(J,)`` each joint's depth in the tree: 0 at the root."""
+        return tree_depths(self.parents)
+
     def children(self) -> list[list[int]]:
         """Child points of every point (joints then End Sites), by point index."""
         kids: list[list[int]] = [[] for _ in range(self.num_points)]
@@ -242,6 +247,28 @@ class Skeleton:
         return dataclasses.replace(self, **changes)
 
 
+#: Frame times a motion may have, seconds: 100 kHz to a frame a minute (capture runs at 24 to 1000 fps).
+FRAME_TIME_RANGE = (1e-5, 60.0)
+
+
+def frame_time_problem(frame_time) -> str | None:
+    """Why ``frame_time`` (seconds) is not a motion's, or None."""
+    low, high = FRAME_TIME_RANGE
+    if isinstance(frame_time, bool) or not isinstance(frame_time, (int, float, np.number)):
+        return f"{frame_time!r} is not a number of seconds"
+    if not (math.isfinite(frame_time) and low <= frame_time <= high):
+        return f"{frame_time:g} s is not a frame time (from {low:g} s to {high:g} s: {1 / high:g} to {1 / low:g} fps)"
+    return None
+
+
+def tree_depths(parents) -> np.ndarray:
+    """``(J,)`` depths of the tree ``parents`` (root -1, parents before children): 0 at the root."""
+    depth = np.zeros(len(parents), np.int64)
+    for j in range(1, len(parents)):
+        depth[j] = depth[parents[j]] + 1
+    return depth
+
+
 def detect_cm_per_unit(height_units: float) -> float:
     """Centimetres per file unit, guessed from a standing height in file units.
 
@@ -290,8 +317,8 @@ class Motion:
             raise InvalidMotionError("a motion needs at least one frame")
         if not (np.isfinite(rot).all() and np.isfinite(root).all()):
             raise InvalidMotionError("motion contains NaN or infinite values")
-        if not (np.isfinite(self.frame_time) and self.frame_time > 0):
-            raise InvalidMotionError(f"frame_time must be positive, got {self.frame_time}")
+        if (why := frame_time_problem(self.frame_time)) is not None:
+            raise InvalidMotionError(f"frame_time: {why}")
         if self.joint_translations is not None:
             tr = np.asarray(self.joint_translations, np.float64)
             if tr.shape != (rot.shape[0], j, 3):

@@ -31,6 +31,7 @@ import dataclasses
 import gzip
 import html
 import json
+import math
 import re
 from importlib import resources
 from pathlib import Path
@@ -305,7 +306,7 @@ def _read(source, skeleton, role: str = "motion") -> _Source:
     and an original may not be a ``.jmoc``."""
     from .codec import read_sections
     from .codec.header import read_skeleton
-    from .io import check_input, load
+    from .io import check_input, load, read_input_bytes
 
     if isinstance(source, Motion):
         return _Source(role, role, source.skeleton, source.num_frames, motion=source)
@@ -318,11 +319,11 @@ def _read(source, skeleton, role: str = "motion") -> _Source:
         path = check_input(source)
         label = str(source)
         if path.suffix.lower() != ".jmoc":
-            motion = load(path, skeleton)
+            motion = load(path, skeleton if path.suffix.lower() == ".amc" else None)
             return _Source(label, path.name, motion.skeleton, motion.num_frames, motion=motion)
         if role == "original":
             raise InvalidMotionError(f"{label}: the original to compare with is a motion file (.bvh, or .amc with its .asf)")
-        data = path.read_bytes()
+        data = read_input_bytes(path)
     sections, meta = read_sections(data, None if path is None else label)
     return _Source(label, "motion" if path is None else path.name, read_skeleton(sections, meta, label),
                    int(meta["frames"]), data=data, meta=meta, path=path)
@@ -344,7 +345,9 @@ def _figures(shown: Motion, source: _Source, window, positions: np.ndarray,
     if original_positions is not None:
         a, b = original_positions, positions
         err = metrics.position_errors(a, b, s.cm_per_unit)
-        rows.append(("d", f"{metrics.distortion(a, b):.2f}" + (" (these frames)" if window else "")))
+        d = metrics.distortion(a, b, s.cm_per_unit)
+        rows.append(("d", (f"{d:.2f}" if math.isfinite(d) else "undefined (the original does not move)")
+                     + (" (these frames)" if window else "")))
         rows.append(("error", f"max {err['max_cm']:.2f} cm, mean {err['mean_cm']:.2f} cm"))
     return rows
 

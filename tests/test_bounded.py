@@ -223,12 +223,12 @@ def corrupt_cases(data):
         "bit flip": (bytes(flipped), "checksum"),
         "more frames than codes": (forged(lambda m: m.update(frames=m["frames"] * 4)), "fewer than"),
         "unknown representation": (forged(lambda m: m.update(representation="wavelet")), "unknown representation"),
-        "a step missing": (forged(lambda m: m["tracks"]["steps"]["rotations"].pop()), "steps"),
+        "a step missing": (forged(lambda m: m["tracks"]["steps"]["rotations"].pop()), "step counts"),
         "a zero step": (forged(lambda m: m["tracks"]["steps"].update(root=0.0)), "steps"),
         "no steps": (forged(lambda m: m["tracks"].pop("steps")), "malformed"),
         "animated joint out of range": (forged(lambda m: m["tracks"].update(animated=[10**6], translations=True)
                                                or m["tracks"]["steps"].update(translations=[0.1])), "animated"),
-        "frames overflowing an integer": (forged(lambda m: m.update(frames=1e400)), "malformed"),
+        "frames overflowing an integer": (forged(lambda m: m.update(frames=1e400)), "absurd frame count"),
         "an animated index that is not a whole number": (forged(lambda m: m["tracks"].update(animated=[1.5], translations=True)
                                                                 or m["tracks"]["steps"].update(translations=[0.1])),
                                                          "malformed|animated|fewer"),

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import jaxmoc
+import jaxmoc.cli
 from jaxmoc.metrics import distortion
 
 from helpers import ROOT
@@ -17,6 +18,16 @@ from helpers import ROOT
 def run(*args, env=None):
     e = dict(os.environ, JAXMOC_CACHE=os.environ.get("JAXMOC_CACHE", str(ROOT / ".jax_cache")))
     return subprocess.run([sys.executable, "-m", "jaxmoc", *map(str, args)], capture_output=True, text=True, env=e)
+
+
+def run_here(capsys, *args):
+    """``jaxmoc ARGS`` in this process (its compiled programs kept): what :func:`run` returns."""
+    import types
+
+    capsys.readouterr()
+    code = jaxmoc.cli.main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return types.SimpleNamespace(returncode=code, stdout=out, stderr=err)
 
 
 @pytest.fixture(scope="module")
@@ -116,33 +127,34 @@ def test_an_error_bounded_file_from_the_command_line(tmp_path):
     assert errors.max() * original.skeleton.cm_per_unit <= 2.0 + 1e-3
 
 
-def test_many_files_in_one_call_each_to_its_name_in_the_folder(compressed, tmp_path):
+def test_many_files_in_one_call_each_to_its_name_in_the_folder(compressed, tmp_path, capsys, monkeypatch):
     """``compress IN... --output-dir DIR`` and ``decompress IN... --output-dir DIR`` in one process:
     every file written under its own name and format, a bad input reported on one line while the
     others are written (status 2), clashing names refused before any work; no progress line
     when stderr is not a terminal."""
     folder, walk_jmoc = compressed
+    monkeypatch.setenv("JAXMOC_CACHE", os.environ.get("JAXMOC_CACHE", str(ROOT / ".jax_cache")))
     truncated = tmp_path / "cut.bvh"
     truncated.write_bytes(jaxmoc.sample_path("walk").read_bytes()[:3000])
     out = tmp_path / "jmoc"
-    r = run("compress", jaxmoc.sample_path("walk"), jaxmoc.sample_path("run"), "-O", out, "-k", 12, "--drop-levels", 3,
+    r = run_here(capsys, "compress", jaxmoc.sample_path("walk"), jaxmoc.sample_path("run"), "-O", out, "-k", 12, "--drop-levels", 3,
             "--step", 2)
     assert r.returncode == 0 and r.stderr == "", r.stderr
     assert sorted(p.name for p in out.iterdir()) == ["09_06_run.jmoc", "131_02_walk.jmoc"]
     assert (out / "131_02_walk.jmoc").read_bytes() == walk_jmoc.read_bytes()  # as one call per file writes it
-    r = run("compress", truncated, jaxmoc.sample_path("walk"), "-O", tmp_path / "partial", "-k", 12,
+    r = run_here(capsys, "compress", truncated, jaxmoc.sample_path("walk"), "-O", tmp_path / "partial", "-k", 12,
             "--drop-levels", 3, "--step", 2)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and r.stderr.startswith(f"jaxmoc: error: {truncated}:")
     assert [p.name for p in (tmp_path / "partial").iterdir()] == ["131_02_walk.jmoc"]
     decoded = tmp_path / "decoded"
-    r = run("decompress", *sorted(out.iterdir()), "--output-dir", decoded, "--frames", 0, 100)
+    r = run_here(capsys, "decompress", *sorted(out.iterdir()), "--output-dir", decoded, "--frames", 0, 100)
     assert r.returncode == 0, r.stderr
     assert sorted(p.name for p in decoded.iterdir()) == ["09_06_run.amc", "09_06_run.asf", "131_02_walk.bvh"]
     assert jaxmoc.load(decoded / "09_06_run.amc").num_frames == jaxmoc.load(decoded / "131_02_walk.bvh").num_frames == 100
     (tmp_path / "other").mkdir()
     twin = tmp_path / "other" / "131_02_walk.jmoc"
     twin.write_bytes(walk_jmoc.read_bytes())
-    r = run("decompress", out / "131_02_walk.jmoc", twin, "-O", tmp_path / "clash")
+    r = run_here(capsys, "decompress", out / "131_02_walk.jmoc", twin, "-O", tmp_path / "clash")
     assert r.returncode == 2 and "different names" in r.stderr and not (tmp_path / "clash").exists()
-    r = run("compress", jaxmoc.sample_path("walk"))
+    r = run_here(capsys, "compress", jaxmoc.sample_path("walk"))
     assert r.returncode == 2 and "IN OUT, or IN... --output-dir DIR" in r.stderr

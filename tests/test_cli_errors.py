@@ -729,3 +729,30 @@ def test_info_reads_a_bvh_with_a_utf8_bom(tmp_path, capsys):
     out, err = capsys.readouterr()
     assert err == ""
     assert out.startswith(f"{bom}\n") and "  frames      1247 at 120.000 fps" in out, out
+
+
+def test_demo_runs_again_over_its_own_folder_and_nowhere_else(tmp_path, monkeypatch, capsys):
+    """A second ``jaxmoc demo`` rewrites the folder the first made (its marker inside); a folder
+    of the user's with a file of the demo's name still needs ``--force``. The rate control, the
+    decode and the measures are stand-ins here: the folder's ownership is what is tested."""
+    import types
+
+    import jaxmoc.api
+    import jaxmoc.codec
+    import jaxmoc.rate
+
+    walk = jaxmoc.load(WALK)
+    chosen = types.SimpleNamespace(encoded=types.SimpleNamespace(data=b"jmoc bytes", settings=CodecSettings()), trials=[])
+    monkeypatch.setattr(jaxmoc.rate, "choose_settings", lambda *a, **k: chosen)
+    monkeypatch.setattr(jaxmoc.codec, "decode", lambda *a, **k: types.SimpleNamespace(motion=walk))
+    monkeypatch.setattr(jaxmoc.api, "evaluate", lambda *a, **k: {"frames": walk.num_frames})
+    demo = tmp_path / "demo"
+    for _ in range(2):
+        assert jaxmoc.cli.main(["demo", "--output", str(demo)]) == 0, capsys.readouterr().err
+    assert sorted(p.name for p in demo.iterdir()) == [".jaxmoc-demo", "131_02_walk.jmoc", "131_02_walk_decoded.bvh"]
+    assert (demo / "131_02_walk.jmoc").read_bytes() == b"jmoc bytes"
+    theirs = tmp_path / "theirs"
+    theirs.mkdir()
+    (theirs / "131_02_walk.jmoc").write_bytes(b"keep me")
+    assert jaxmoc.cli.main(["demo", "--output", str(theirs)]) == 2
+    assert "--force" in capsys.readouterr().err and (theirs / "131_02_walk.jmoc").read_bytes() == b"keep me"

@@ -87,7 +87,7 @@ def test_statuses_have_names():
     assert (CONVERGED, MAX_STEPS, INVALID_TARGET) == (0, 1, 3)
     with pytest.raises(ValueError, match="linear_solver"):
         IKSolver(linear_solver="lu")
-    with pytest.raises(ValueError, match="'dense', 'fwd' or 'bwd'"):
+    with pytest.raises(ValueError, match="jac must be one of 'dense', 'fwd', 'bwd'"):
         IKSolver(jac="central")
 
 
@@ -208,3 +208,17 @@ def test_the_dense_jacobian_residual_has_the_residuals_derivatives(setup):
     np.testing.assert_array_equal(np.asarray(got[0]), np.asarray(want[0]))
     for g, w in zip(got[1:], want[1:]):
         np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("field, value, words", [
+    ("polish_rounds", 10**9, "polish_rounds must be an integer from 0 to 100"),
+    ("chunk", 0, "chunk must be an integer from 1 to 4096"),
+    ("stride", "x", "stride must be an integer"),
+    ("prior", float("nan"), "prior must be a finite number from 0"),
+    ("rtol", 0.0, "rtol must be a finite number above 0"),
+    ("max_steps", True, "max_steps must be an integer"),
+])
+def test_every_ik_option_is_checked(field, value, words):
+    """A file's header sets these: a forged one is an error, not a hang or a silent mean pose."""
+    with pytest.raises(ValueError, match=words):
+        IKOptions(**{field: value})

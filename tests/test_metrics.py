@@ -53,10 +53,18 @@ def test_distortion_is_unit_and_origin_free_and_symmetric_in_the_error_sign():
     assert metrics.distortion(a.reshape(len(a), -1), b.reshape(len(b), -1)) == pytest.approx(d, rel=1e-12)
 
 
-def test_distortion_of_a_motion_that_never_moves():
+def test_distortion_of_a_motion_that_never_moves_is_undefined():
     still = np.ones((4, 2, 3))
-    assert metrics.distortion(still, still) == 0.0
-    assert metrics.distortion(still, still + 0.1) == math.inf
+    assert math.isnan(metrics.distortion(still, still))
+    assert math.isnan(metrics.distortion(still, still + 0.1))
+    # within a tenth of a millimetre of standing still (capture noise): undefined too, given the unit
+    rng = np.random.default_rng(0)
+    noisy = still + rng.normal(0, 0.004, still.shape)  # cm, 1 unit = 1 cm
+    assert metrics.spread_cm(noisy, 1.0) < metrics.MIN_SPREAD_CM
+    assert math.isnan(metrics.distortion(noisy, still, cm_per_unit=1.0))
+    assert math.isfinite(metrics.distortion(noisy, still))  # without the unit, only exact stillness
+    moving = still + np.arange(4.0)[:, None, None]
+    assert metrics.spread_cm(moving, 2.0) == pytest.approx(2.0 * np.sqrt(3 * 1.25))
 
 
 def test_distortion_refuses_mismatched_shapes():

@@ -13,7 +13,7 @@ from jaxmoc.errors import InvalidMotionError
 from jaxmoc.pyramid import analyze, drop_finest, from_codes, level_sizes, max_levels, synthesize
 
 RNG = np.random.default_rng(3)
-JIT_LENGTHS = [1, 2, 3, 4, 5, 17, 64, 65, 300]
+JIT_LENGTHS = [1, 2, 3, 5, 65, 300]  # the edges, odd and even, a long one (every length 1..300: the NumPy test)
 
 
 def random_quaternion_walk(n, step=0.4, xp=jnp):

@@ -206,8 +206,11 @@ def with_value(field, value):
     (dict(rotations=np.zeros((4, 12))), r"rotations must be \(T, 3, 4\)"),
     (dict(root_positions=np.zeros((5, 3))), r"root_positions must be \(4, 3\)"),
     (dict(root_positions=np.zeros((4, 2))), r"root_positions must be \(4, 3\)"),
-    (dict(frame_time=0.0), "frame_time must be positive"),
-    (dict(frame_time=float("nan")), "frame_time must be positive"),
+    (dict(frame_time=0.0), "frame_time: 0 s is not a frame time"),
+    (dict(frame_time=float("nan")), "frame_time: nan s is not a frame time"),
+    (dict(frame_time=1e-30), "not a frame time"),
+    (dict(frame_time=1e5), "not a frame time"),
+    (dict(frame_time="0.01"), "not a number of seconds"),
     (dict(joint_translations=np.zeros((4, 2, 3))), r"joint_translations must be \(4, 3, 3\)"),
     (dict(joint_translations=np.full((4, 3, 3), np.nan)), "NaN"),
 ])

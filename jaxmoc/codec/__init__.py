@@ -19,10 +19,11 @@ and the top-level :func:`jaxmoc.compress` live above this package (:mod:`jaxmoc.
 """
 
 from .bounded import BoundedEncoded, BoundedSettings, decode_bounded, encode_bounded
-from .decoder import Decoded, Stored, decode, decompress, describe, describe_file, geodesic_bucket, read, reconstruct
+from .decoder import (Decoded, Stored, decode, decompress, describe, describe_file, geodesic_bucket, read, reconstruct,
+                      validate)
 from .header import read_sections
 from .encoder import Encoded, encode
 from .settings import CodecSettings, settings_of
 
 __all__ = ["BoundedEncoded", "BoundedSettings", "decode_bounded", "encode_bounded", "read_sections", "CodecSettings", "Encoded", "Decoded", "Stored", "encode", "decode", "decompress", "read", "reconstruct",
-           "describe", "describe_file", "geodesic_bucket", "settings_of"]
+           "describe", "describe_file", "geodesic_bucket", "settings_of", "validate"]

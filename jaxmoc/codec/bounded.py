@@ -47,8 +47,8 @@ from ..pyramid import (analyze, exp_at, interleave, level_sizes, log_at, max_lev
                        quantize, quantize_coarsest, synthesize)
 from ..skeleton import Motion, Skeleton
 from .budget import FrameErrors
-from .header import (LIMITS, MAX_COORDINATE, check_limits, parse_skeleton_text, read_sections, read_skeleton,
-                     require, skeleton_text)
+from .header import (LIMITS, MAX_COORDINATE, check_limits, check_packed_ratio, parse_skeleton_text, read_sections,
+                     read_skeleton, require, skeleton_text)
 from .layout import Layout, default_levels, split_motion
 
 __all__ = ["BoundedSettings", "BoundedEncoded", "lever_arms", "analytic_steps", "encode_bounded", "read_bounded",
@@ -595,7 +595,7 @@ def _pack(motion: Motion, skeleton: Skeleton, animated, levels: int, steps: np.n
     }
     sections = [(b"META", json.dumps(meta, separators=(",", ":")).encode()),
                 (b"SKEL", skeleton_text(skeleton).encode()), (b"CODE", encode_varints(flat))]
-    return pack(sections, version=2)
+    return check_packed_ratio(pack(sections, version=2), motion.num_frames, j)
 
 
 @dataclasses.dataclass
@@ -624,23 +624,32 @@ def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
     meta_offset = sections[b"META"][1]
     try:
         frames, tracks = int(meta["frames"]), meta["tracks"]
-        levels, animated = int(tracks["levels"]), tuple(int(a) for a in tracks["animated"])
+        levels, animated = tracks["levels"], tuple(tracks["animated"])
         root_step = float(tracks["steps"]["root"])
         rotation_steps = np.asarray(tracks["steps"]["rotations"], np.float64)
         translation_steps = np.asarray(tracks["steps"]["translations"], np.float64)
-        with_translations = bool(tracks["translations"])
+        with_translations = tracks["translations"]
         frame_time = float(meta["frame_time"])
+        bound, measured = meta["bound_cm"], meta["encoder_max_error_cm"]
     except (ValueError, KeyError, TypeError, OverflowError, AttributeError) as e:
         raise JmocFormatError(path, meta_offset, f"header is malformed ({e.__class__.__name__}: {e})") from None
     require(1 <= frames <= LIMITS["frames"], path, meta_offset, f"absurd frame count {frames}")
-    require(0 <= levels <= min(LIMITS["levels"], max_levels(frames)), path, meta_offset, "bad pyramid levels")
+    require(type(levels) is int and 0 <= levels <= min(LIMITS["levels"], max_levels(frames)), path, meta_offset,
+            "bad pyramid levels")
+    require(type(with_translations) is bool, path, meta_offset, "bad 'translations' flag")
+    require(all(type(x) in (int, float) and math.isfinite(x) for x in (bound, measured)) and bound > 0
+            and 0 <= measured <= bound * (1 + 1e-5), path, meta_offset,  # measured is written to 6 digits
+            f"bad error bound {bound!r} (measured {measured!r})")
     skeleton = read_skeleton(sections, meta, path)
     j = skeleton.num_joints
+    require(all(type(a) is int and 0 < a < j for a in animated) and list(animated) == sorted(set(animated))
+            and (with_translations or not animated), path, meta_offset,
+            "animated joints out of range, repeated or out of order (joint 0, the root, is never among them)")
     every = np.concatenate([[root_step], rotation_steps.reshape(-1), translation_steps.reshape(-1)])
-    require(rotation_steps.shape == (j,) and translation_steps.shape == (len(animated),)
-            and np.all(np.isfinite(every)) and np.all(every > 0), path, meta_offset, "bad quantization steps")
-    require(all(0 < a < j for a in animated) and (with_translations or not animated), path, meta_offset,
-            "animated joint out of range")
+    require(rotation_steps.shape == (j,) and translation_steps.shape == (len(animated),), path, meta_offset,
+            f"step counts ({rotation_steps.size} rotations, {translation_steps.size} translations) do not match "
+            f"the {j} joints and {len(animated)} animated ones")
+    require(np.all(np.isfinite(every)) and np.all(every > 0), path, meta_offset, "bad quantization steps")
     layout = Layout.bounded(frames, levels, j, len(animated))
     code_raw, code_offset = sections[b"CODE"]
     expected = layout.count()

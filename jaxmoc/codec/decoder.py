@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import time
 from pathlib import Path
 
@@ -13,7 +14,7 @@ import numpy as np
 
 from .. import quaternions as quat
 from ..bitstream import container_version, decode_varints
-from ..errors import JmocFormatError
+from ..errors import JaxmocError, JmocFormatError
 from ..ik import IKOptions, IKResult, solve_ik
 from ..io.asfamc import project_to_dofs
 from ..io.bvh import project_to_channels
@@ -22,11 +23,11 @@ from ..pga import PoseModel
 from ..pyramid import from_codes, synthesize
 from ..skeleton import Motion, Skeleton
 from .bounded import check_frames, motion_of, read_bounded
-from .header import MODEL_SECTION, check_active, read_model_section, read_sections, read_skeleton, require
+from .header import MAX_COORDINATE, MODEL_SECTION, check_active, read_model_section, read_sections, read_skeleton, require
 from .layout import Layout
 from .model import ModelCodes, dequantize_model
 
-__all__ = ["Stored", "Decoded", "read", "reconstruct", "decode", "decompress", "describe", "describe_file",
+__all__ = ["Stored", "Decoded", "read", "reconstruct", "decode", "decompress", "describe", "describe_file", "validate",
            "geodesic_bucket"]
 
 
@@ -84,22 +85,25 @@ class Decoded:
     meta: dict
 
 
-def read(data: bytes, path=None) -> Stored:
-    """Parse and validate PGA/IK ``.jmoc`` bytes and rebuild every stored trajectory (no IK yet)."""
+def read(data: bytes, path=None, *, synthesize_tracks: bool = True) -> Stored | None:
+    """Parse and validate PGA/IK ``.jmoc`` bytes and rebuild every stored trajectory (no IK yet).
+
+    ``synthesize_tracks`` false: validate every section and code as a decode would, then stop
+    before the pyramids are synthesized (returns None): what :func:`describe` does."""
     sections, meta = read_sections(data, path)
     meta_offset = sections[b"META"][1]
     if meta["representation"] != "pga":
         raise JmocFormatError(path, meta_offset, "this file is error-bounded: it stores every joint's "
                               "rotation, not end-joint trajectories to edit or solve; decode it with decompress")
     try:
-        return _read_pga(sections, meta, path)
+        return _read_pga(sections, meta, path, synthesize_tracks)
     except JmocFormatError:
         raise
     except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError) as e:  # a forged header
         raise JmocFormatError(path, meta_offset, f"header is malformed ({e.__class__.__name__}: {e})") from None
 
 
-def _read_pga(sections: dict, meta: dict, path) -> Stored:
+def _read_pga(sections: dict, meta: dict, path, synthesize_tracks: bool = True) -> Stored | None:
     meta_offset = sections[b"META"][1]
     skeleton = read_skeleton(sections, meta, path)
     frames = int(meta["frames"])
@@ -133,6 +137,14 @@ def _read_pga(sections: dict, meta: dict, path) -> Stored:
     if shared:
         _, codes = read_model_section(*sections[MODEL_SECTION], path)
         mean_codes, geo_codes = codes.mean, codes.geodesics[:k]
+    for group, (coarse, details) in zip((g for g in layout.groups for _ in range(g.count)), track_codes):
+        # a forged step can make any number: no coefficient of motion capture is this large
+        largest = max([np.abs(np.asarray(coarse, np.float64)).max(initial=0)]  # float64: abs(-2**63) is -2**63
+                      + [np.abs(np.asarray(d, np.float64)).max(initial=0) for d in details if d is not None])
+        require(float(largest) * steps[group.step] <= MAX_COORDINATE, path, meta_offset,
+                "quantization steps make coefficients out of range")
+    if not synthesize_tracks:
+        return None
     model = dequantize_model(ModelCodes(mean_codes, active, geo_codes, np.asarray(mm["variances"], np.float32)),
                              joints, mm["form"], mm["model_step"], mm["mean_step_deg"])
 
@@ -186,9 +198,20 @@ def reconstruct(stored: Stored, ik_options: IKOptions | None = None, t0=None) ->
     return motion, IKResult(result.t[:, :k], result.rotations, result.status, result.residual, result.steps)
 
 
+def jmoc_bytes(data, path=None) -> tuple[bytes, object]:
+    """``(bytes, path)`` of what a decoder was given: ``.jmoc`` bytes, or a path to read them from."""
+    if isinstance(data, (str, os.PathLike)):
+        from ..io import read_input_bytes
+
+        return read_input_bytes(data), path if path is not None else data
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise JaxmocError(f"expected the bytes of a .jmoc file (or its path), got {type(data).__name__}")
+    return bytes(data), path
+
+
 def decode(data: bytes, path=None, ik_options: IKOptions | None = None, frames: tuple[int, int] | None = None) -> Decoded:
-    """Decode ``.jmoc`` bytes to a :class:`Decoded` (motion, IK status, decoded trajectories;
-    for an error-bounded file, the motion alone: ``ik`` and ``targets`` are None).
+    """Decode ``.jmoc`` bytes (or the file at a path) to a :class:`Decoded` (motion, IK status,
+    decoded trajectories; for an error-bounded file, the motion alone: ``ik`` and ``targets`` are None).
 
     ``frames`` ``(a, b)`` decodes frames ``a .. b-1`` only: an error-bounded file synthesizes only
     the pyramid samples they need; a PGA/IK file rebuilds its trajectories and solves the IK on
@@ -196,6 +219,7 @@ def decode(data: bytes, path=None, ik_options: IKOptions | None = None, frames: 
     decode by the IK's tolerance).
     """
     start = time.perf_counter()
+    data, path = jmoc_bytes(data, path)
     sections, meta = read_sections(data, path)
     if frames is not None:
         frames = check_frames(frames, int(meta["frames"]))
@@ -210,17 +234,25 @@ def decode(data: bytes, path=None, ik_options: IKOptions | None = None, frames: 
 
 
 def decompress(data: bytes, path=None, frames: tuple[int, int] | None = None) -> Motion:
-    """``.jmoc`` bytes to a :class:`Motion` (or frames ``a .. b-1`` of it, see :func:`decode`)."""
+    """``.jmoc`` bytes, or a ``.jmoc`` file's path, to a :class:`Motion` (or frames ``a .. b-1`` of
+    it, see :func:`decode`)."""
     return decode(data, path, frames=frames).motion
 
 
-def describe(data: bytes, path=None) -> str:
-    """A summary of a ``.jmoc`` file from its header (validated as a decoder would; no IK, no synthesis)."""
+def validate(data: bytes, path=None) -> tuple[dict, dict]:
+    """``(sections, meta)`` of ``.jmoc`` bytes after every check a decode makes (container,
+    header, skeleton, every code), without the synthesis or the IK: a file that passes decodes."""
     sections, meta = read_sections(data, path)
     if meta["representation"] == "bounded":
         read_bounded(sections, meta, path)
     else:
-        read(data, path)
+        read(data, path, synthesize_tracks=False)
+    return sections, meta
+
+
+def describe(data: bytes, path=None) -> str:
+    """A summary of a ``.jmoc`` file from its header (validated as a decoder would; no IK, no synthesis)."""
+    sections, meta = validate(data, path)
     version = container_version(data)
     lines = [f"{path or '<bytes>'}: jaxmoc file, format version {version}, {len(data)} bytes",
              f"  frames      {meta['frames']} at {1 / meta['frame_time']:.3f} fps"]
@@ -249,4 +281,6 @@ def describe(data: bytes, path=None) -> str:
 
 
 def describe_file(path) -> str:
-    return describe(Path(path).read_bytes(), path)
+    from ..io import read_input_bytes
+
+    return describe(read_input_bytes(path), path)

@@ -22,7 +22,7 @@ from ..bitstream import encode_varints, pack, section_size
 from ..pga import PoseModel
 from ..pyramid import analyze, max_levels
 from ..skeleton import Motion
-from .header import MODEL_SECTION, check_limits, model_section, skeleton_text
+from .header import MODEL_SECTION, check_limits, check_packed_ratio, model_section, skeleton_text
 from .layout import Layout, default_levels, split_motion
 from ..errors import InvalidSettingsError
 from .model import model_fields, quantize_model
@@ -71,9 +71,9 @@ def encode(motion: Motion, settings: CodecSettings = CodecSettings(), *, positio
     start = time.perf_counter()
     s = motion.skeleton
     frames = motion.num_frames
-    split = split_motion(motion)
     end_points = s.end_points(settings.end_joints)
-    check_limits(motion, len(end_points), settings.geodesics)
+    check_limits(motion, len(end_points), settings.geodesics)  # before any work
+    split = split_motion(motion)
     if positions is None:
         from ..kinematics import motion_global_positions
 
@@ -131,6 +131,6 @@ def encode(motion: Motion, settings: CodecSettings = CodecSettings(), *, positio
     if not own:
         sections.insert(2, (MODEL_SECTION, model_section(model_codes, split.model_joints, settings.model_step,
                                                          settings.mean_step_deg)))
-    data = pack(sections, 1 if own else 3)
+    data = check_packed_ratio(pack(sections, 1 if own else 3), motion.num_frames, split.skeleton.num_joints)
     shared_bytes = 0 if own else section_size(data, MODEL_SECTION)
     return Encoded(data, settings, model, end_points, time.perf_counter() - start, {"total": len(data)}, shared_bytes)

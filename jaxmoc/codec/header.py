@@ -16,16 +16,19 @@ import numpy as np
 
 from ..errors import JmocFormatError
 from ..io.asfamc import format_asf, parse_asf
+from ..metrics import raw_bytes
 from ..io.bvh import format_hierarchy, parse_hierarchy
 from ..pyramid import max_levels
-from ..skeleton import Skeleton
+from ..skeleton import Skeleton, frame_time_problem
 
 __all__ = ["LIMITS", "MAX_COORDINATE", "check_limits", "SECTIONS", "REPRESENTATIONS", "require", "read_meta", "skeleton_text",
            "parse_skeleton_text", "read_skeleton", "read_sections", "MODEL_SECTION", "model_section", "read_model_section",
-           "truncated_model_section", "check_active"]
+           "truncated_model_section", "check_active", "MAX_RATIO", "check_packed_ratio"]
 
 #: Caps a reader checks before allocating anything.
-LIMITS = {"frames": 10_000_000, "joints": 2_000, "end_points": 500, "geodesics": 6_000, "levels": 30}
+LIMITS = {"frames": 10_000_000, "joints": 2_000, "end_points": 500, "geodesics": 6_000, "levels": 30, "depth": 64}
+#: Units a file may name, cm per file unit: a micrometre to 100 m.
+CM_PER_UNIT_RANGE = (1e-4, 1e4)
 #: The sections of every file.
 SECTIONS = (b"META", b"SKEL", b"CODE")
 #: What a version-2 header may name as its representation.
@@ -55,11 +58,29 @@ def check_limits(motion, end_points: int = 0, geodesics: int = 0) -> None:
                              ("geodesics", geodesics, LIMITS["geodesics"])):
         if count > cap:
             raise InvalidMotionError(f"{count} {what} is more than a .jmoc file holds ({cap})")
+    if (why := depth_problem(s)) is not None:
+        raise InvalidMotionError(why)
+    low, high = CM_PER_UNIT_RANGE
+    if not low <= s.cm_per_unit <= high:
+        raise InvalidMotionError(f"a unit of {s.cm_per_unit:g} cm per file unit is not one a .jmoc file holds "
+                                 f"({low:g} to {high:g})")
     for what, values in (("root position", motion.root_positions), ("offset", s.offsets), ("End Site", s.end_sites),
                          ("translation", motion.joint_translations)):
         if values is not None and np.size(values) and np.abs(values).max() > MAX_COORDINATE:
             raise InvalidMotionError(f"a {what} of {np.abs(values).max():.3g} file units is out of range "
                                      f"(more than {MAX_COORDINATE:.0e}): not motion capture")
+
+
+def depth_problem(skeleton: Skeleton) -> str | None:
+    """Why ``skeleton`` is too deep to code, or None. Forward kinematics runs one step a level of
+    the tree, so its compile grows with the depth (a 300-deep chain: 53 s); a human is 10 to 15
+    levels deep, a rig with a tail or hair chains a few dozen."""
+    depths = skeleton.depths()
+    if depths.max(initial=0) < LIMITS["depth"]:
+        return None
+    deepest = int(np.argmax(depths))
+    return (f"the skeleton is {int(depths[deepest]) + 1} joints deep (down to {skeleton.names[deepest]!r}): "
+            f"jaxmoc codes trees up to {LIMITS['depth']} deep")
 
 
 def require(condition, path, offset, message):
@@ -68,7 +89,7 @@ def require(condition, path, offset, message):
         raise JmocFormatError(path, offset, message)
 
 
-def read_meta(sections: dict, path, version: int = 1) -> dict:
+def read_meta(sections: dict, path, version: int = 1, file_bytes: int | None = None) -> dict:
     """The validated ``META`` JSON of unpacked sections (see :func:`jaxmoc.bitstream.unpack`).
 
     Version 1 files are PGA/IK files; a version-2 header names its ``representation``
@@ -80,10 +101,8 @@ def read_meta(sections: dict, path, version: int = 1) -> dict:
         require(tag in sections, path, None, f"section {tag.decode()} is missing")
     raw, offset = sections[b"META"]
     try:
-        meta = json.loads(raw.decode())
-        frames = int(meta["frames"])
-        ft = float(meta["frame_time"])
-        cm = float(meta["cm_per_unit"])
+        meta = json.loads(raw.decode(), object_pairs_hook=_unique_keys)
+        frames, ft, cm = meta["frames"], meta["frame_time"], meta["cm_per_unit"]
         representation = meta.setdefault("representation", "pga") if version >= 2 else "pga"
     except _JSON_ERRORS as e:
         raise JmocFormatError(path, offset, f"header is malformed ({e.__class__.__name__}: {e})") from None
@@ -91,15 +110,69 @@ def read_meta(sections: dict, path, version: int = 1) -> dict:
         raise JmocFormatError(path, offset, "a version-1 header names a representation")
     meta["representation"] = representation
     require(representation in REPRESENTATIONS, path, offset, f"unknown representation {representation!r}")
-    require(1 <= frames <= LIMITS["frames"], path, offset, f"absurd frame count {frames}")
-    require(math.isfinite(ft) and ft > 0 and math.isfinite(cm) and cm > 0, path, offset, "bad frame time or unit")
+    # numbers as the encoder writes them: an integer count, floats (a string or a fraction is forged)
+    require(type(frames) is int and 1 <= frames <= LIMITS["frames"], path, offset, f"absurd frame count {frames!r}")
+    require((why := frame_time_problem(ft)) is None, path, offset, f"bad frame time: {why}")
+    low, high = CM_PER_UNIT_RANGE
+    require(type(cm) in (int, float) and low <= cm <= high, path, offset,
+            f"bad unit: {cm!r} cm per file unit is not within {low:g} to {high:g}")
     require(meta.get("format") in ("bvh", "asf"), path, offset, "unknown skeleton format")
-    meta["frames"], meta["frame_time"], meta["cm_per_unit"] = frames, ft, cm  # checked numbers, not strings
+    meta["frame_time"], meta["cm_per_unit"] = float(ft), float(cm)
     if representation == "pga":
         if isinstance(model := meta.get("model"), dict) and model.get("shared"):
             _merge_model_section(meta, sections, path, offset, version)
         _check_pga_meta(meta, path, offset)
+    if file_bytes is not None:
+        _check_ratio(meta, file_bytes, path, offset)
     return meta
+
+
+#: The highest compression ratio (DESIGN.md §4: float32 channels to file bytes) a header may
+#: claim. The best real files reach about 1:600 (and a clip that stands still a few thousand);
+#: beyond this a tiny file would make a decoder synthesize millions of frames: a forged header.
+MAX_RATIO = 20_000
+
+
+def _claimed_raw_bytes(frames: int, joints: int) -> int:
+    """Raw bytes a header of ``frames`` and ``joints`` claims: 3 channels a joint and 3 for the root
+    (a lower bound of the source's channels)."""
+    return raw_bytes(frames, 3 * joints + 3)
+
+
+def _check_ratio(meta: dict, file_bytes: int, path, offset: int) -> None:
+    """Refuse a header whose frames and joints are more than :data:`MAX_RATIO` times the file can hold."""
+    try:
+        tracks = meta["tracks"]
+        joints = (len(tracks["steps"]["rotations"]) if meta["representation"] == "bounded"
+                  else len(meta["model"]["joints"]) + len(tracks["chain"]))
+    except (KeyError, TypeError) as e:
+        raise JmocFormatError(path, offset, f"header is malformed ({e.__class__.__name__}: {e})") from None
+    raw = _claimed_raw_bytes(meta["frames"], joints)
+    require(raw <= MAX_RATIO * file_bytes, path, offset,
+            f"{meta['frames']} frames of {joints} joints from {file_bytes} bytes would be a ratio of "
+            f"1:{raw / file_bytes:,.0f}, more than the 1:{MAX_RATIO:,} any motion compresses to: a forged header")
+
+
+def check_packed_ratio(data: bytes, frames: int, joints: int) -> bytes:
+    """``data``, an encoder's file of ``frames`` and ``joints``, unless a reader would refuse its ratio."""
+    from ..errors import InvalidMotionError
+
+    raw = _claimed_raw_bytes(frames, joints)
+    if raw > MAX_RATIO * len(data):
+        raise InvalidMotionError(f"this clip hardly moves: {frames} frames compress to {len(data)} bytes, "
+                                 f"1:{raw / len(data):,.0f}, beyond the 1:{MAX_RATIO:,} a reader accepts (its guard "
+                                 "against forged files); compress it in shorter pieces")
+    return data
+
+
+def _unique_keys(pairs):
+    """A JSON object whose keys are distinct: a key given twice (which one wins?) is an error."""
+    out = {}
+    for key, value in pairs:
+        if key in out:
+            raise ValueError(f"key {key!r} appears twice")
+        out[key] = value
+    return out
 
 
 def _merge_model_section(meta: dict, sections: dict, path, offset: int, version: int) -> None:
@@ -121,9 +194,10 @@ def _merge_model_section(meta: dict, sections: dict, path, offset: int, version:
 
 
 def check_active(active: np.ndarray, n: int, path, offset: int) -> None:
-    """Refuse ``active`` model positions that are not distinct-looking indices among ``n`` joints."""
+    """Refuse ``active`` model positions that are not distinct, increasing indices among ``n`` joints."""
     require(active.ndim == 1 and active.size <= n and (active.size == 0 or (active.min() >= 0 and active.max() < n)),
             path, offset, "active joints out of range")
+    require(np.all(np.diff(active) > 0), path, offset, "active joints repeated or out of order")
 
 
 def model_section(codes, joints: tuple[int, ...], model_step: float, mean_step_deg: float) -> bytes:
@@ -158,7 +232,8 @@ def read_model_section(payload: bytes, offset: int, path, codes: bool = True):
         raise JmocFormatError(path, offset, f"the model section's header is malformed ({e.__class__.__name__}: {e})") from None
     n = len(joints)
     require(1 <= k <= LIMITS["geodesics"] and 1 <= n <= LIMITS["joints"], path, offset, "absurd model size")
-    require(variances.shape == (k,) and np.all(np.isfinite(variances)), path, offset, "variance count does not match k")
+    require(variances.shape == (k,), path, offset, "variance count does not match k")
+    require(np.all(np.isfinite(variances)) and np.all(variances >= 0), path, offset, "variances must be finite and >= 0")
     require(all(math.isfinite(x) and x > 0 for x in steps), path, offset, "bad model quantization steps")
     check_active(active, n, path, offset)
     head.update(k=k, joints=joints, model_step=steps[0], mean_step_deg=steps[1])
@@ -188,7 +263,7 @@ def read_sections(data: bytes, path=None) -> tuple[dict, dict]:
     from ..bitstream import container_version, unpack
 
     sections = unpack(data, path)
-    return sections, read_meta(sections, path, container_version(data))
+    return sections, read_meta(sections, path, container_version(data), len(data))
 
 
 def _check_pga_meta(meta: dict, path, offset: int) -> None:
@@ -205,6 +280,8 @@ def _check_pga_meta(meta: dict, path, offset: int) -> None:
     require(len(tracks["end_points"]) <= LIMITS["end_points"], path, offset, "too many end points")
     require(model.get("form") in ("sum", "product"), path, offset, "unknown pose-model form")
     require(len(model["variances"]) == k, path, offset, "variance count does not match k")
+    require(all(type(v) in (int, float) and math.isfinite(v) and v >= 0 for v in model["variances"]), path, offset,
+            "variances must be finite and >= 0")
 
 
 def skeleton_text(skeleton: Skeleton) -> str:
@@ -235,4 +312,5 @@ def read_skeleton(sections: dict, meta: dict, path) -> Skeleton:
         raise JmocFormatError(path, offset, "skeleton section is not text") from None
     skeleton = parse_skeleton_text(text, meta["format"], meta["cm_per_unit"], path, offset)
     require(skeleton.num_joints <= LIMITS["joints"], path, offset, "absurd joint count")
+    require((why := depth_problem(skeleton)) is None, path, offset, str(why))
     return skeleton

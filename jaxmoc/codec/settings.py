@@ -11,6 +11,11 @@ from ..ik import IKOptions
 __all__ = ["CodecSettings", "settings_of"]
 
 
+#: The most pyramid levels whose details may be dropped: each doubles the span one stored sample
+#: stands for (8: every 256 frames); rate control tries 1 and 3.
+MAX_DROP_LEVELS = 8
+
+
 @dataclasses.dataclass(frozen=True)
 class CodecSettings:
     """Everything the encoder chooses.
@@ -58,9 +63,10 @@ class CodecSettings:
         if self.levels is not None and not (isinstance(self.levels, int) and self.levels >= 0):
             raise InvalidSettingsError(f"levels must be a whole number >= 0, got {self.levels!r}",
                                        cli=f"--levels must be a whole number >= 0, got {self.levels!r}")
-        if not (isinstance(self.drop_levels, int) and self.drop_levels >= 0):
-            raise InvalidSettingsError(f"drop_levels must be a whole number >= 0, got {self.drop_levels!r}",
-                                       cli=f"--drop-levels must be a whole number >= 0, got {self.drop_levels!r}")
+        if not (isinstance(self.drop_levels, int) and 0 <= self.drop_levels <= MAX_DROP_LEVELS):
+            raise InvalidSettingsError(f"drop_levels must be a whole number from 0 to {MAX_DROP_LEVELS}, got {self.drop_levels!r}",
+                                       cli=f"--drop-levels must be a whole number from 0 to {MAX_DROP_LEVELS}, "
+                                           f"got {self.drop_levels!r}")
         if self.form not in ("sum", "product"):
             raise InvalidSettingsError(f"form must be 'sum' or 'product', got {self.form!r}")
 

@@ -59,6 +59,10 @@ CONVERGED, MAX_STEPS, NONFINITE, INVALID_TARGET = Status
 
 #: The most LM steps one solve can take: the loop's static bound. Budgets are arrays below it.
 STEP_CAP = 1000
+#: The most polish rounds, frames per compiled solve and key-frame spacing options may name.
+POLISH_CAP, CHUNK_CAP, STRIDE_CAP = 100, 4096, 1 << 24
+#: The Jacobian modes and linear solvers the solve knows.
+JACOBIANS, LINEAR_SOLVERS = ("dense", "fwd", "bwd"), ("cholesky", "qr")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,10 +102,19 @@ class IKOptions:
     polish_rounds: int = 0
 
     def __post_init__(self):
-        for name in ("max_steps", "key_steps", "refine_steps"):
+        # a file's header sets these: each is checked here, so a forged one is an error, not a hang
+        for name, low, high in (("max_steps", 0, STEP_CAP), ("key_steps", 0, STEP_CAP), ("refine_steps", 0, STEP_CAP),
+                                ("stride", 0, STRIDE_CAP), ("chunk", 1, CHUNK_CAP), ("polish_rounds", 0, POLISH_CAP)):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 0 <= value <= STEP_CAP:
-                raise ValueError(f"IKOptions.{name} must be an integer from 0 to {STEP_CAP}, got {value!r}")
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not low <= value <= high:
+                raise ValueError(f"IKOptions.{name} must be an integer from {low} to {high}, got {value!r}")
+        for name, positive in (("rtol", True), ("atol", True), ("prior", False)):
+            value = getattr(self, name)
+            if (isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or not math.isfinite(value)
+                    or not (value > 0 if positive else value >= 0)):
+                raise ValueError(f"IKOptions.{name} must be a finite number {'above' if positive else 'from'} 0, "
+                                 f"got {value!r}")
+        self.solver()  # the Jacobian mode and linear solver: checked where they are used
 
     def solver(self) -> "IKSolver":
         """The solver these options describe (what selects the compiled solve)."""
@@ -131,10 +144,9 @@ class IKSolver(eqx.Module):
     jac: str = eqx.field(static=True, default="dense")
 
     def __check_init__(self):
-        if self.linear_solver not in ("cholesky", "qr"):
-            raise ValueError(f"linear_solver must be 'cholesky' or 'qr', got {self.linear_solver!r}")
-        if self.jac not in ("dense", "fwd", "bwd"):
-            raise ValueError(f"jac must be 'dense', 'fwd' or 'bwd', got {self.jac!r}")
+        for name, known in (("jac", JACOBIANS), ("linear_solver", LINEAR_SOLVERS)):
+            if getattr(self, name) not in known:
+                raise ValueError(f"{name} must be one of {', '.join(map(repr, known))}, got {getattr(self, name)!r}")
 
     def optimistix(self) -> optx.LevenbergMarquardt:
         linear = lx.Normal(lx.Cholesky()) if self.linear_solver == "cholesky" else lx.QR()
@@ -440,7 +452,7 @@ def solve_ik(
     start, max_steps, extra_steps = strategy(solve, n, model.k)
     t, status, steps = solve(max_steps, start)
     steps = steps + extra_steps
-    for _ in range(options.polish_rounds):
+    for _ in range(options.polish_rounds if options.refine_steps else 0):  # no steps: no round can change a frame
         again = np.nonzero(status == MAX_STEPS)[0]
         if not len(again):
             break

@@ -16,7 +16,7 @@ import numpy as np
 from .. import quaternions as quat
 from ..errors import MotionFormatError
 from ..skeleton import Motion, Skeleton, detect_cm_per_unit
-from .bvh import MAX_JOINT_FRAMES, MAX_JOINTS, VALUE_LIMIT, read_text, strip_bom
+from .bvh import MAX_JOINT_FRAMES, MAX_JOINTS, VALUE_LIMIT, read_text, text_lines
 
 __all__ = ["read_asf", "read_amc", "parse_asf", "parse_amc", "write_asf", "write_amc", "format_amc", "format_asf",
            "project_to_dofs", "project_bone"]
@@ -38,9 +38,9 @@ def _acclaim_rotation(angles_rad: np.ndarray, axes: str) -> np.ndarray:
     return q
 
 
-def _tokens(text: str):
+def _tokens(text: str, path):
     """(line number, tokens) of non-empty, non-comment lines (a leading byte order mark dropped)."""
-    for number, line in enumerate(strip_bom(text).splitlines(), start=1):
+    for number, line in enumerate(text_lines(text, path), start=1):
         if "#" in line:
             line = line[: line.index("#")]
         tokens = line.split()
@@ -67,6 +67,15 @@ def _numbers(tokens, path, line, what, count=None):
     return values
 
 
+def _refuse_repeats(channels, path, line, what: str) -> None:
+    """A channel listed twice (``dof rx rx``, ``order TX TX TZ``) would hide another: an error."""
+    seen = set()
+    for c in channels:
+        if c in seen:
+            raise MotionFormatError(path, line, f"{what} lists {c!r} twice")
+        seen.add(c)
+
+
 def _axis_order(token: str, path, line) -> str:
     order = token.upper()
     if sorted(order) != ["X", "Y", "Z"]:
@@ -76,7 +85,7 @@ def _axis_order(token: str, path, line) -> str:
 
 def parse_asf(text: str, path=None, cm_per_unit: float | None = None) -> Skeleton:
     """Parse ASF text into a :class:`Skeleton` (``source_format="asf"``)."""
-    lines = list(_tokens(text))
+    lines = list(_tokens(text, path))
     if not lines:
         raise MotionFormatError(path, None, "empty file: expected an ASF skeleton")
     degrees = True
@@ -114,6 +123,7 @@ def parse_asf(text: str, path=None, cm_per_unit: float | None = None) -> Skeleto
                     root["order"] = [_ROOT_ORDER[t.upper()] for t in tokens[1:]]
                 except KeyError as e:
                     raise MotionFormatError(path, number, f"unknown root channel {e.args[0]!r}") from None
+                _refuse_repeats(root["order"], path, number, "root order")
             elif key == "axis":
                 if len(tokens) != 2:
                     raise MotionFormatError(path, number, "root axis needs an order such as XYZ")
@@ -150,6 +160,8 @@ def parse_asf(text: str, path=None, cm_per_unit: float | None = None) -> Skeleto
                 bone["direction"] = _numbers(tokens[1:], path, number, "direction", 3)
             elif key == "length":
                 bone["length"] = _numbers(tokens[1:2], path, number, "length", 1)[0]
+                if bone["length"] < 0:  # 0 is an Acclaim dummy bone (direction 0 0 0): allowed
+                    raise MotionFormatError(path, number, f"bone length must be 0 or more, got {bone['length']:g}")
             elif key == "axis":
                 if len(tokens) != 5:
                     raise MotionFormatError(path, number, "axis needs 3 angles and an order such as XYZ")
@@ -160,6 +172,7 @@ def parse_asf(text: str, path=None, cm_per_unit: float | None = None) -> Skeleto
                 for d in dofs:
                     if d not in ("rx", "ry", "rz"):
                         raise MotionFormatError(path, number, f"dof {d!r} is not supported (only rx, ry, rz on bones)")
+                _refuse_repeats(dofs, path, number, "dof")
                 bone["dof"] = dofs
             elif key == "limits":
                 # limits may span several lines, one (min max) pair per dof
@@ -293,7 +306,7 @@ def parse_amc(text: str, skeleton: Skeleton, path=None, frame_time: float = DEFA
     frame_number = frame_line = None  # the current frame's number as the file gives it, and its line
     max_frames = max(1, MAX_JOINT_FRAMES // skeleton.num_joints)
     degrees = asf["degrees"]
-    for number, tokens in _tokens(text):
+    for number, tokens in _tokens(text, path):
         key = tokens[0]
         if key.startswith(":"):
             if key.upper() == ":RADIANS":

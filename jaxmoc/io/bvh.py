@@ -16,7 +16,7 @@ import numpy as np
 
 from .. import quaternions as quat
 from ..errors import MotionFormatError
-from ..skeleton import POSITION_CHANNELS, ROTATION_CHANNELS, Motion, Skeleton, detect_cm_per_unit
+from ..skeleton import POSITION_CHANNELS, ROTATION_CHANNELS, Motion, Skeleton, detect_cm_per_unit, frame_time_problem
 
 __all__ = [
     "read_bvh", "write_bvh", "parse_bvh", "format_bvh", "parse_hierarchy", "format_hierarchy", "channel_values",
@@ -87,12 +87,28 @@ MAX_JOINT_FRAMES = 50_000_000
 MAX_INDENT = 64
 
 
+#: The largest file a reader reads into memory (a BVH of about a million frames of 31 joints):
+#: beyond it, a file is refused from its size before a byte is read.
+MAX_FILE_BYTES = 1 << 30
+
+
+def check_file_size(path, size: int) -> None:
+    """Refuse a file of ``size`` bytes over :data:`MAX_FILE_BYTES`, naming it."""
+    if size > MAX_FILE_BYTES:
+        raise MotionFormatError(path, None, f"{size:,} bytes is more than jaxmoc reads ({MAX_FILE_BYTES:,}); "
+                                "split the file")
+
+
 def read_text(path: str | os.PathLike) -> str:
     """The text of a motion file (UTF-8, a leading byte order mark dropped); read failures raise
-    :class:`MotionFormatError` naming the file."""
+    :class:`MotionFormatError` naming the file. A file over :data:`MAX_FILE_BYTES`
+    is refused from its size before it is read."""
     try:
-        with open(path, "r", encoding="utf-8", errors="strict") as f:
-            text = f.read()
+        with open(path, "rb") as f:
+            check_file_size(path, os.fstat(f.fileno()).st_size)
+            text = f.read().decode("utf-8", errors="strict")
+    except MotionFormatError:
+        raise
     except UnicodeDecodeError as e:
         raise MotionFormatError(path, None, f"not a text file (byte {e.start} is not UTF-8)") from None
     except IsADirectoryError:
@@ -111,6 +127,23 @@ def read_text(path: str | os.PathLike) -> str:
 def strip_bom(text: str) -> str:
     """``text`` without a leading UTF-8 byte order mark."""
     return text[1:] if text.startswith("\ufeff") else text
+
+
+#: Characters no motion file holds: C0 and C1 controls but tab and line ends (Python would split
+#: a line or a name at a form feed), line and paragraph separators, and bidirectional overrides.
+_CONTROL = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\x7f-\x9f\u2028\u2029\u202a-\u202e\u2066-\u2069]")
+
+
+def text_lines(text: str, path) -> list[str]:
+    """The lines of a motion file's text (a byte order mark dropped); a control character
+    anywhere is an error naming its line."""
+    text = strip_bom(text).rstrip("\x1a")  # a DOS end-of-file mark at the very end
+    if (found := _CONTROL.search(text)) is not None:
+        before = text[: found.start()]
+        line = len(before.splitlines()) + (1 if not before or before[-1] in "\r\n" else 0)
+        raise MotionFormatError(path, line, f"control character U+{ord(found.group()):04X} in the text: "
+                                "a binary or damaged file, not motion capture")
+    return text.splitlines()
 
 
 def check_value(value: float, path, line: int, what: str) -> float:
@@ -140,8 +173,8 @@ def _float(token: str, path, line: int, what: str) -> float:
 class _Lines:
     """Non-empty lines of a text as (1-based line number, tokens)."""
 
-    def __init__(self, text: str):
-        self.lines = strip_bom(text).splitlines()
+    def __init__(self, text: str, path):
+        self.lines = text_lines(text, path)
         self.pos = 0
 
     def next(self):
@@ -285,7 +318,7 @@ def parse_hierarchy(text: str, path: str | os.PathLike | None = None, cm_per_uni
     ``path`` only names the file in error messages; ``cm_per_unit`` overrides the unit detected
     from the skeleton's height. Anything after the root's closing brace is an error.
     """
-    src = _Lines(text)
+    src = _Lines(text, path)
     skeleton = _parse_hierarchy(src, path)
     lineno, tokens = src.next()
     if tokens is not None:
@@ -295,11 +328,14 @@ def parse_hierarchy(text: str, path: str | os.PathLike | None = None, cm_per_uni
 
 def parse_bvh(text: str, path: str | os.PathLike | None = None, cm_per_unit: float | None = None) -> Motion:
     """Parse the text of a BVH file. ``path`` only names the file in error messages."""
-    src = _Lines(text)
+    src = _Lines(text, path)
     skeleton = _parse_hierarchy(src, path)
     lines = src.lines
 
     lineno, tokens = src.next()
+    if tokens is not None and tokens[0].upper() == "ROOT":
+        raise MotionFormatError(path, lineno, "a second ROOT: a BVH file holds one hierarchy, and this one has "
+                                f"ended (its root {skeleton.names[0]!r} closed before this line)")
     if tokens is None or tokens[0].upper() != "MOTION":
         raise MotionFormatError(path, lineno or src.last, "expected 'MOTION' after the hierarchy")
     lineno, tokens = src.next()
@@ -316,8 +352,8 @@ def parse_bvh(text: str, path: str | os.PathLike | None = None, cm_per_unit: flo
     if tokens is None or " ".join(tokens[:2]).rstrip(":").upper() != "FRAME TIME" or len(tokens) != 3:
         raise MotionFormatError(path, lineno or src.last, "expected 'Frame Time: SECONDS'")
     frame_time = _float(tokens[2], path, lineno, "Frame Time")
-    if frame_time <= 0:
-        raise MotionFormatError(path, lineno, f"Frame Time must be positive, got {frame_time}")
+    if (why := frame_time_problem(frame_time)) is not None:
+        raise MotionFormatError(path, lineno, f"Frame Time: {why}")
 
     # Count the frame lines before allocating anything for them.
     frame_rows = [i for i in range(src.pos, len(lines)) if lines[i].strip()]

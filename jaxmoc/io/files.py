@@ -16,11 +16,12 @@ from pathlib import Path
 from typing import Iterable
 
 from .asfamc import DEFAULT_AMC_FRAME_TIME, format_amc, format_asf, read_amc, read_asf
-from .bvh import as_bvh_layout, format_bvh, read_bvh
-from ..errors import JaxmocError, MotionFormatError
+from .bvh import as_bvh_layout, check_file_size, format_bvh, read_bvh
+from ..errors import JaxmocError, MotionFormatError, check_interrupted
 from ..skeleton import Motion, Skeleton
 
-__all__ = ["load", "save", "atomic_write", "check_input", "check_output", "sample_path", "find_asf", "SAMPLES"]
+__all__ = ["load", "save", "atomic_write", "check_input", "check_output", "read_input_bytes", "sample_path", "find_asf",
+           "SAMPLES"]
 
 _DATA = Path(__file__).parent.parent / "data"
 #: The clips bundled with the package (see ``jaxmoc/data/ATTRIBUTION.md``).
@@ -46,9 +47,16 @@ def _stat(path: Path, follow: bool = True) -> os.stat_result | None:
         raise JaxmocError(f"{path}: cannot access: {e.strerror or e}") from None
 
 
+def as_path(path, what: str = "a file") -> Path:
+    """``path`` (a ``str`` or ``os.PathLike``) as a :class:`Path`; anything else is an error saying what to pass."""
+    if not isinstance(path, (str, os.PathLike)) or isinstance(path, bytes):
+        raise JaxmocError(f"expected the path of {what} (a str or pathlib.Path), got {type(path).__name__} {path!r:.60}")
+    return Path(path)
+
+
 def check_input(path: str | os.PathLike) -> Path:
     """Raise a one-line :class:`JaxmocError` unless ``path`` is an existing, readable regular file."""
-    path = Path(path)
+    path = as_path(path)
     st = _stat(path)
     if st is None:
         raise JaxmocError(f"{path}: no such file")
@@ -59,6 +67,14 @@ def check_input(path: str | os.PathLike) -> Path:
     if not os.access(path, os.R_OK):
         raise JaxmocError(f"{path}: cannot read: permission denied")
     return path
+
+
+def read_input_bytes(path: str | os.PathLike) -> bytes:
+    """The bytes of an input file (a ``.jmoc``, a page's original), checked as :func:`check_input`
+    does and refused from its size over :data:`~jaxmoc.io.bvh.MAX_FILE_BYTES` before it is read."""
+    path = check_input(path)
+    check_file_size(path, path.stat().st_size)
+    return path.read_bytes()
 
 
 def _same_file(a: Path, b: Path) -> bool:
@@ -145,6 +161,7 @@ def atomic_write(
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        check_interrupted()  # an interrupt some callback swallowed still leaves no file
         if force:
             os.replace(tmp, path)
         else:
@@ -196,6 +213,9 @@ def load(
         _positive(frame_time, "frame_time")
     suffix = path.suffix.lower()
     if suffix == ".bvh":
+        if skeleton is not None:
+            raise JaxmocError(f"{path}: a BVH file holds its own skeleton; skeleton= is for AMC files",
+                              cli=f"{path}: a BVH file holds its own skeleton; --skeleton is for AMC files")
         return read_bvh(path, cm_per_unit)
     if suffix == ".amc":
         if skeleton is None:
