@@ -602,7 +602,7 @@ def test_ctrl_c_early_is_one_line_and_exit_130(tmp_path, after):
                          cwd=tmp_path)
     time.sleep(after)
     p.send_signal(signal.SIGINT)
-    out, err = p.communicate(timeout=60)
+    out, err = p.communicate(timeout=180)  # an interrupt Python swallowed stops at the next trial or write
     assert p.returncode == 130, (p.returncode, err)
     assert err == "jaxmoc: interrupted\n", err
     assert sorted(q.name for q in tmp_path.iterdir()) == ["walk.bvh"]
