@@ -17,12 +17,11 @@ import re
 import sys
 import threading
 import time
-import unicodedata
 import warnings
 from pathlib import Path
 
 from .cache import enable_compilation_cache
-from .errors import INTERRUPTED, InvalidMotionError, JaxmocError, check_interrupted, exit_interrupted
+from .errors import INTERRUPTED, UNSHOWN_BEYOND_C0, InvalidMotionError, JaxmocError, check_interrupted, exit_interrupted
 
 __all__ = ["main"]
 
@@ -93,7 +92,7 @@ def _load(path, skeleton):
 #: The longest error line printed: a message quoting a forged file's token is cut here.
 MAX_LINE = 1000
 #: What a terminal would obey rather than show: controls, line separators, bidirectional overrides.
-_UNSHOWN = re.compile("[\x00-\x1f\x7f-\x9f\u2028\u2029\u202a-\u202e\u2066-\u2069]")
+_UNSHOWN = re.compile("[\x00-\x1f" + UNSHOWN_BEYOND_C0 + "]")
 
 
 def shown(text) -> str:
@@ -245,11 +244,13 @@ def _jobs(args, verb: str, suffix_of) -> list[tuple[Path, Path]]:
 
 
 def _refuse_clashes(sources, names, clash_texts) -> None:
+    from .library import name_key
+
     """Refuse two ``sources`` whose ``names`` are one as a case-blind disk sees them (NFC, case
     folded); ``clash_texts[i]`` words the clash for source ``i`` ("its output X would also be")."""
     seen = {}
     for source, name, text in zip(sources, names, clash_texts):
-        key = unicodedata.normalize("NFC", os.path.normcase(name)).casefold()
+        key = name_key(os.path.normcase(name))
         if key in seen:
             raise JaxmocError(f"{source}: {text} {seen[key]}'s; give them different names")
         seen[key] = source

@@ -18,7 +18,6 @@ touch decode exactly as before. Every edit is a pure function ``Stored -> Stored
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np

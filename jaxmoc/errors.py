@@ -6,7 +6,12 @@ import os
 import threading
 
 __all__ = ["JaxmocError", "MotionFormatError", "JmocFormatError", "InvalidMotionError", "InvalidSettingsError",
-           "INTERRUPTED", "check_interrupted", "exit_interrupted"]
+           "INTERRUPTED", "UNSHOWN_BEYOND_C0", "check_interrupted", "exit_interrupted"]
+
+#: What a terminal obeys rather than shows, beyond the C0 controls: DEL and the C1 controls, the
+#: line and paragraph separators, the bidirectional controls (the body of a regex character
+#: class; readers, clip names and the terminal each add the C0 controls they refuse).
+UNSHOWN_BEYOND_C0 = "\x7f-\x9f\u2028\u2029\u202a-\u202e\u2066-\u2069"
 
 #: Set by the command line's Ctrl-C handler. Python drops an exception raised inside a garbage
 #: collector's callback (JAX has one), so an interrupt can vanish mid-run: every write checks this.

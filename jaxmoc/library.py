@@ -32,7 +32,7 @@ absent where the clip's model is its own). Every blob's SHA-256 is in the index 
 libraries before it hold only ``"crc32"``, which, a blob being a container that ends in its own
 CRC-32, is the same constant for every blob and binds nothing), so a corrupt clip, or an entry
 pointing at another clip's bytes, is refused by name while the others read; a clip's frames,
-format and representation are checked against its own header when it is read.
+format and representation are checked against its own header when it is checked or decoded.
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ import zlib
 from pathlib import Path
 
 from .bitstream import assemble, container_version, stored_sections
-from .errors import JaxmocError, JmocFormatError
+from .errors import UNSHOWN_BEYOND_C0, JaxmocError, JmocFormatError
 
 __all__ = ["Library", "write_library", "library_bytes", "LIBRARY_VERSION", "MAGIC", "FOOTER_MAGIC"]
 
@@ -68,7 +68,7 @@ MODL = b"MODL"
 
 
 #: What no clip name holds: path separators, controls (C0, C1), line separators, bidirectional overrides.
-_NOT_IN_NAMES = re.compile("[/\\\\\x00-\x1f\x7f-\x9f\u2028\u2029\u202a-\u202e\u2066-\u2069]")
+_NOT_IN_NAMES = re.compile("[/\\\\\x00-\x1f" + UNSHOWN_BEYOND_C0 + "]")
 
 
 def check_clip_name(name) -> str | None:
@@ -356,16 +356,11 @@ class Library:
         inserts = [(c.skeleton_at, self._blob(*self._skeletons[c.skeleton], f"the skeleton of clip {name!r}"))]
         if c.model is not None:
             inserts.append((c.model_at, self._blob(*self._models[c.model], f"the pose model of clip {name!r}")))
-        where = f"{self._label} (clip {name!r})"
-        data = _rebuilt(blob, inserts, where)
-        self._check_entry(c, data, where)
-        return data
+        return _rebuilt(blob, inserts, f"{self._label} (clip {name!r})")
 
-    def _check_entry(self, c: ClipInfo, data: bytes, where: str) -> None:
-        """Refuse a clip whose bytes say other than its index entry (frames, format, representation)."""
-        from .codec import read_sections
-
-        _, meta = read_sections(data, where)
+    def _check_entry(self, c: ClipInfo, meta: dict) -> None:
+        """Refuse a clip whose header (``meta``, as its decode read it) says other than its index
+        entry: frames, format, representation."""
         said = {"frames": c.frames, "format": c.format, "representation": c.representation}
         found = {"frames": meta["frames"], "format": meta["format"], "representation": meta["representation"]}
         for key in said:
@@ -378,13 +373,16 @@ class Library:
         decoding it: what ``unpack`` does for every clip before it writes any."""
         from .codec import validate
 
-        validate(self.jmoc(name), f"{self._label} (clip {name!r})")
+        _, meta = validate(self.jmoc(name), f"{self._label} (clip {name!r})")
+        self._check_entry(self.info(name), meta)
 
     def decode(self, name: str, frames: tuple[int, int] | None = None):
         """The clip decoded (:class:`~jaxmoc.codec.Decoded`), or frames ``a .. b-1`` of it."""
         from .codec import decode
 
-        return decode(self.jmoc(name), f"{self._label} (clip {name!r})", frames=frames)
+        decoded = decode(self.jmoc(name), f"{self._label} (clip {name!r})", frames=frames)
+        self._check_entry(self.info(name), decoded.meta)
+        return decoded
 
     def __getitem__(self, name: str):
         return self.decode(name).motion

@@ -36,7 +36,6 @@ import json
 import math
 import time
 
-import jax.numpy as jnp
 import numpy as np
 
 from .. import quaternions as quat

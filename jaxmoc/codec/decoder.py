@@ -8,7 +8,6 @@ import dataclasses
 import math
 import os
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -90,7 +89,11 @@ def read(data: bytes, path=None, *, synthesize_tracks: bool = True) -> Stored | 
 
     ``synthesize_tracks`` false: validate every section and code as a decode would, then stop
     before the pyramids are synthesized (returns None): what :func:`describe` does."""
-    sections, meta = read_sections(data, path)
+    return _read_sections_pga(*read_sections(data, path), path, synthesize_tracks)
+
+
+def _read_sections_pga(sections: dict, meta: dict, path, synthesize_tracks: bool = True) -> Stored | None:
+    """:func:`read` of sections already unpacked (``read_sections``)."""
     meta_offset = sections[b"META"][1]
     if meta["representation"] != "pga":
         raise JmocFormatError(path, meta_offset, "this file is error-bounded: it stores every joint's "
@@ -137,7 +140,7 @@ def _read_pga(sections: dict, meta: dict, path, synthesize_tracks: bool = True) 
     if shared:
         _, codes = read_model_section(*sections[MODEL_SECTION], path)
         mean_codes, geo_codes = codes.mean, codes.geodesics[:k]
-    for group, (coarse, details) in zip((g for g in layout.groups for _ in range(g.count)), track_codes):
+    for group, (coarse, details) in zip(layout.track_groups(), track_codes):
         # a forged step can make any number: no coefficient of motion capture is this large
         largest = max([np.abs(np.asarray(coarse, np.float64)).max(initial=0)]  # float64: abs(-2**63) is -2**63
                       + [np.abs(np.asarray(d, np.float64)).max(initial=0) for d in details if d is not None])
@@ -226,7 +229,7 @@ def decode(data: bytes, path=None, ik_options: IKOptions | None = None, frames: 
     if meta["representation"] == "bounded":
         motion = motion_of(read_bounded(sections, meta, path), frames)
         return Decoded(motion, None, (), None, time.perf_counter() - start, meta)
-    stored = read(data, path)
+    stored = _read_sections_pga(sections, meta, path)
     if frames is not None:
         stored = stored.window(*frames)
     motion, result = reconstruct(stored, ik_options)
@@ -246,7 +249,7 @@ def validate(data: bytes, path=None) -> tuple[dict, dict]:
     if meta["representation"] == "bounded":
         read_bounded(sections, meta, path)
     else:
-        read(data, path, synthesize_tracks=False)
+        _read_sections_pga(sections, meta, path, synthesize_tracks=False)
     return sections, meta
 
 

@@ -15,7 +15,7 @@ import re
 import numpy as np
 
 from .. import quaternions as quat
-from ..errors import MotionFormatError
+from ..errors import UNSHOWN_BEYOND_C0, MotionFormatError
 from ..skeleton import POSITION_CHANNELS, ROTATION_CHANNELS, Motion, Skeleton, detect_cm_per_unit, frame_time_problem
 
 __all__ = [
@@ -131,7 +131,7 @@ def strip_bom(text: str) -> str:
 
 #: Characters no motion file holds: C0 and C1 controls but tab and line ends (Python would split
 #: a line or a name at a form feed), line and paragraph separators, and bidirectional overrides.
-_CONTROL = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\x7f-\x9f\u2028\u2029\u202a-\u202e\u2066-\u2069]")
+_CONTROL = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f" + UNSHOWN_BEYOND_C0 + "]")
 
 
 def text_lines(text: str, path) -> list[str]:
