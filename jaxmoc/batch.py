@@ -142,9 +142,13 @@ class ClipSet:
 
 
 def _bytes(clip) -> bytes:
-    from .codec.decoder import jmoc_bytes
+    if isinstance(clip, (bytes, bytearray, memoryview)):
+        return bytes(clip)
+    if isinstance(clip, (str, Path)):
+        from .io import read_input_bytes
 
-    return jmoc_bytes(clip)[0]
+        return read_input_bytes(clip)
+    raise JaxmocError(f"a clip is .jmoc bytes or a path to a .jmoc file, got {type(clip).__name__}")
 
 
 def decode_batch(clips, starts=None, length: int | None = None, *, positions: bool = False) -> dict:
