@@ -15,6 +15,7 @@ import time
 
 from .codec import CodecSettings, Encoded, decode, decompress, encode
 from .codec.header import check_limits
+from .codec.layout import split_motion
 from .evaluation import measure
 from .errors import JaxmocError
 from .rate import PLANNED_TRIALS, OnTrial, choose_bound, choose_settings
@@ -159,6 +160,8 @@ def _keeps_bound(motion: Motion, data: bytes, max_error_cm: float) -> bool:
 def _pga_can_meet(motion: Motion, settings: CodecSettings, max_error_cm: float | None, shared_model=None) -> bool:
     """Whether one PGA/IK decode at fine settings (with ``shared_model``, where given) keeps every
     point within ``max_error_cm``."""
+    if not split_motion(motion).model_joints:  # a rigid object: nothing for a pose model
+        return False
     if max_error_cm is None:
         return True
     probe = dataclasses.replace(settings, end_joints="dense", position_step_cm=0.2, root_step_cm=0.2,

@@ -21,7 +21,8 @@ import warnings
 from pathlib import Path
 
 from .cache import enable_compilation_cache
-from .errors import INTERRUPTED, UNSHOWN_BEYOND_C0, InvalidMotionError, JaxmocError, check_interrupted, exit_interrupted
+from .errors import (INTERRUPTED, UNSHOWN_BEYOND_C0, InvalidMotionError, JaxmocError, MotionFormatWarning, check_interrupted,
+                     exit_interrupted)
 
 __all__ = ["main"]
 
@@ -82,11 +83,31 @@ def _skeleton(args, inputs) -> Path | None:
     return skeleton
 
 
-def _load(path, skeleton):
-    """The motion at ``path``; ``skeleton`` is the ASF of AMC files (a BVH file holds its own)."""
+def _reading(args) -> dict:
+    """How the verb reads motion files: ``cm_per_unit`` (``--unit`` or ``--cm-per-unit``; None:
+    guessed from the height) and ``strict``, as :func:`jaxmoc.load` takes them."""
+    from .skeleton import UNITS
+
+    unit = getattr(args, "unit", None)
+    cm = UNITS[unit] if unit is not None else getattr(args, "cm_per_unit", None)
+    if cm is not None and not (math.isfinite(cm) and cm > 0):
+        raise JaxmocError(f"--cm-per-unit must be a positive number of centimetres per file unit, got {cm!r}")
+    return {"cm_per_unit": cm, "strict": bool(getattr(args, "strict", False))}
+
+
+def _load(path, skeleton, args):
+    """The motion at ``path`` read as ``args`` say (:func:`_reading`); ``skeleton`` is the ASF of
+    AMC files (a BVH file holds its own)."""
     from .io import load
 
-    return load(path, skeleton if Path(path).suffix.lower() == ".amc" else None)
+    return load(path, skeleton if Path(path).suffix.lower() == ".amc" else None, **_reading(args))
+
+
+def _unit_note(motion, args) -> str:
+    """How the motion's unit was decided, in words."""
+    from .skeleton import unit_note
+
+    return unit_note(motion.skeleton, given=_reading(args)["cm_per_unit"] is not None)
 
 
 #: The longest error line printed: a message quoting a forged file's token is cut here.
@@ -184,6 +205,7 @@ def _settings(args):
 
 def _add_codec_flags(p):
     p.add_argument("--skeleton", help="ASF skeleton for AMC input")
+    _add_read_flags(p)
     p.add_argument("--target-distortion", type=float, metavar="D",
                    help="rate control: smallest file with distortion d <= D (DESIGN.md metric)")
     p.add_argument("--max-error-cm", type=float, metavar="CM",
@@ -302,11 +324,12 @@ def _compress(args) -> int:
     skeleton = _skeleton(args, [source for source, _ in jobs])
 
     def work(source, out, progress, prefix):
-        motion = _load(source, skeleton)
+        motion = _load(source, skeleton, args)
         encoded = _compress_motion(motion, args, on_trial=_trial_note(progress, prefix))
         atomic_write(out, encoded.data, force=args.force, inputs=(source, skeleton))
         ratio = compression_ratio(motion.num_frames, motion.skeleton.num_channels, len(encoded.data))
-        return f"{source} -> {out}: {len(encoded.data)} bytes, ratio {ratio:.1f}:1, {encoded.summary()}"
+        return (f"{source} -> {out}: {len(encoded.data)} bytes, ratio {ratio:.1f}:1, {encoded.summary()}; "
+                f"unit {_unit_note(motion, args)}")
 
     return _each(args, jobs, work)
 
@@ -373,7 +396,7 @@ def _eval(args) -> int:
     progress = _progress_bar(args, "eval", len(files))
     for i, path in enumerate(files):
         progress.update(i, note=path.name)
-        motion = _load(path, skeleton)
+        motion = _load(path, skeleton, args)
         overrides = {f: getattr(settings, f) for f in fixed}
         row = {"file": str(path)}
         with _about(path):
@@ -389,7 +412,7 @@ def _eval(args) -> int:
     if plot is not None:
         from .plotting import rate_distortion_figure
 
-        rate_distortion_figure(_load(files[0], skeleton), plot, force=args.force)
+        rate_distortion_figure(_load(files[0], skeleton, args), plot, force=args.force)
         print(f"rate-distortion picture written to {plot}")
     return 0
 
@@ -553,7 +576,7 @@ def _view(args) -> int:
     out = _output(args.output or f"{source.stem}.html", args.force, inputs, "view")
     frames = tuple(args.frames) if args.frames else None
     page = view(source, compare, skeleton=skeleton, frames=frames, title=args.title,  # validated before it is written
-                error_scale_cm=args.error_scale)
+                error_scale_cm=args.error_scale, **_reading(args))
     page.save(out, args.force, inputs=inputs)
     which = f"frames {frames[0]}..{frames[1] - 1}" if frames else "all frames"
     against = f" against {compare}" if compare else ""
@@ -605,8 +628,9 @@ def _pack(args) -> int:
             return None
         return str((skeleton or find_asf(source)).resolve())
 
-    jobs = [PackJob(name, str(p.resolve()), skeleton_of(p), settings, frozenset(fixed), args.representation, targets)
-            for p, name in zip(sources, names)]
+    reading = _reading(args)
+    jobs = [PackJob(name, str(p.resolve()), skeleton_of(p), settings, frozenset(fixed), args.representation, targets,
+                    **reading) for p, name in zip(sources, names)]
     import importlib.util
 
     workers = args.workers
@@ -710,20 +734,33 @@ def _info(args) -> int:
         if path.suffix.lower() == ".jmoc":
             _info_jmoc(path)
             continue
-        m = _load(path, skeleton)
+        m = _load(path, skeleton, args)
         s = m.skeleton
         print(f"{path}")
         print(f"  format      {s.source_format}")
         print(f"  frames      {m.num_frames} at {m.frame_rate:.3f} fps ({m.duration:.2f} s)")
         print(f"  joints      {s.num_joints} ({len(s.end_sites)} End Sites, {s.num_points} points)")
         print(f"  channels    {s.num_channels}")
-        print(f"  unit        {s.cm_per_unit:.4g} cm per file unit; height {s.height():.4g} units "
-              f"= {s.height() * s.cm_per_unit:.1f} cm")
+        print(f"  unit        {_unit_note(m, args)}")
+        print(f"  height      {s.height():.4g} units = {s.height() * s.cm_per_unit:.1f} cm")
         if args.joints:
             for j, name in enumerate(s.names):
                 parent = s.names[s.parents[j]] if s.parents[j] >= 0 else "-"
                 print(f"    {j:3d} {name:<20} parent {parent:<20} {' '.join(s.channels[j])}")
     return 0
+
+
+def _add_read_flags(p):
+    """How a verb that reads BVH or AMC files reads them: the unit, and strictness."""
+    from .skeleton import UNITS
+
+    unit = p.add_mutually_exclusive_group()
+    unit.add_argument("--unit", choices=tuple(UNITS), help="the motion files' unit (default: guessed from the "
+                                                           "skeleton's height; cmu is the CMU database's 5.64 cm)")
+    unit.add_argument("--cm-per-unit", type=float, metavar="X", help="centimetres per file unit (instead of --unit)")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse a BVH whose Frames: count disagrees with its frame lines, trailing lines that are "
+                        "not frames, and text that is not UTF-8 (default: read them, with a warning)")
 
 
 def _add_run_flags(p):
@@ -738,6 +775,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("files", nargs="+")
     p.add_argument("--skeleton", help="ASF skeleton for AMC files")
     p.add_argument("--joints", action="store_true", help="list every joint")
+    _add_read_flags(p)
     p.set_defaults(run=_info)
 
     p = sub.add_parser("compress", help="compress BVH or AMC files to .jmoc: IN OUT, or IN... --output-dir DIR")
@@ -788,6 +826,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--error-scale", type=float, metavar="CM",
                    help="error at the top of the colour scale (default: the largest, rounded up)")
     p.add_argument("--title", help="the page's title (default: FILE's name)")
+    _add_read_flags(p)
     p.add_argument("--force", action="store_true", help="overwrite the page")
     p.set_defaults(run=_view)
 
@@ -862,10 +901,15 @@ def main(argv: list[str] | None = None) -> int:
             sys.unraisablehook = _unraisable(hook)
         if args.command not in ("info", "ls"):
             enable_compilation_cache()
-        with warnings.catch_warnings():  # numpy's overflow warnings would break the one-line contract
-            warnings.simplefilter("ignore", RuntimeWarning)
+        with warnings.catch_warnings(record=True) as read_leniently:  # numpy's overflow warnings would break
+            warnings.simplefilter("ignore", RuntimeWarning)             # the one-line contract
+            warnings.simplefilter("always", MotionFormatWarning)  # every file's, each time
             code = args.run(args)
         check_interrupted()
+        # what was read leniently, one line each, once the verb has run (a refusal stays one line)
+        for caught in read_leniently:
+            if issubclass(caught.category, MotionFormatWarning):
+                print(f"jaxmoc: warning: {_one_line(str(caught.message))}", file=sys.stderr)
         return code
     except BaseException as e:
         # an interrupt may surface as another exception (an extension module's import fails on it)

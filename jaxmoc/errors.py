@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import threading
 
-__all__ = ["JaxmocError", "MotionFormatError", "JmocFormatError", "InvalidMotionError", "InvalidSettingsError",
+__all__ = ["JaxmocError", "MotionFormatError", "MotionFormatWarning", "warn_format", "JmocFormatError", "InvalidMotionError", "InvalidSettingsError",
            "INTERRUPTED", "UNSHOWN_BEYOND_C0", "check_interrupted", "exit_interrupted"]
 
 #: What a terminal obeys rather than shows, beyond the C0 controls: DEL and the C1 controls, the
@@ -84,6 +84,29 @@ class MotionFormatError(_FileError):
     @staticmethod
     def place(line: int) -> str:
         return f":{line}"
+
+
+class MotionFormatWarning(UserWarning):
+    """A motion file read leniently (``strict=False``, the default): what was not as the format
+    says, and what was done about it. ``str()`` names the file and line as errors do."""
+
+    def __init__(self, path, line: int | None, message: str):
+        self.path = None if path is None else os.fspath(path)
+        self.line, self.reason = line, message
+        place = (self.path or _FileError.unnamed) + ("" if line is None else f":{line}")
+        super().__init__(f"{place}: {message}")
+
+
+def warn_format(path, line: int | None, message: str, strict: bool = False, *, refusal: str | None = None) -> None:
+    """Warn that ``path`` (at ``line``) was read leniently, doing ``message``; under ``strict``
+    raise :class:`MotionFormatError` with ``refusal`` instead (what is wrong, without what was done)."""
+    import warnings
+
+    if strict:
+        refusal = refusal or message
+        raise MotionFormatError(path, line, f"{refusal} (strict=True; without it the file is read, with a warning)",
+                                cli=f"{refusal} (--strict; without it the file is read, with a warning)")
+    warnings.warn(MotionFormatWarning(path, line, message), stacklevel=3)
 
 
 class JmocFormatError(_FileError):

@@ -63,8 +63,9 @@ FIT_TOLERANCE, FIT_ROUNDS = 1e-5, 12
 class PackJob:
     """One clip to compress: ``source`` (a BVH or AMC path), its ASF ``skeleton`` (None: found as
     :func:`jaxmoc.load` finds it), the settings, the fields of them kept fixed by rate control,
-    the representation to search, and the targets (``target_distortion``, ``max_error_cm``,
-    ``max_end_joint_error_cm``; None where not set)."""
+    the representation to search, the targets (``target_distortion``, ``max_error_cm``,
+    ``max_end_joint_error_cm``; None where not set), and how the clip is read (``cm_per_unit``,
+    None to guess it; ``strict``)."""
 
     name: str
     source: str
@@ -73,6 +74,14 @@ class PackJob:
     fixed: frozenset = frozenset()
     representation: str = "auto"
     targets: tuple = (None, None, None)
+    cm_per_unit: float | None = None
+    strict: bool = False
+
+    def load(self):
+        """The job's clip, read as the job says (:func:`jaxmoc.load`)."""
+        from .io import load
+
+        return load(self.source, self.skeleton, cm_per_unit=self.cm_per_unit, strict=self.strict)
 
     def key(self) -> str:
         """What the part of this job depends on, as text: a different key means redo it."""
@@ -85,6 +94,7 @@ class PackJob:
         # every field spelled out in a fixed order (a set's repr follows the process's hash seed)
         return json.dumps({"name": self.name, "settings": repr(self.settings), "fixed": sorted(self.fixed),
                            "representation": self.representation, "targets": list(self.targets),
+                           "cm_per_unit": self.cm_per_unit, "strict": self.strict,
                            "files": files, "code": source_digest(), "jax": jax.__version__,
                            "numpy": numpy.__version__})
 
@@ -99,13 +109,12 @@ def compress_job(job: PackJob, cache: str | None = None, shared_model=None, own:
     searched for the first. Where no file with the shared model meets the targets, it is None,
     and the clip's own file is made even if ``own`` is false."""
     from .api import encode_motion
-    from .io import load
 
     if cache is not None:
         from .cache import enable_compilation_cache
 
         enable_compilation_cache(cache)
-    motion = load(job.source, job.skeleton)
+    motion = job.load()
     target_distortion, max_error_cm, max_end_joint_error_cm = job.targets
 
     def encoded(model, representation):
@@ -135,9 +144,8 @@ class ClipPoses:
 def clip_poses(job: PackJob) -> ClipPoses:
     """Load a job's clip for the model fit (run where its statistics will be computed)."""
     from .codec.layout import split_motion
-    from .io import load
 
-    motion = load(job.source, job.skeleton)
+    motion = job.load()
     split, s = split_motion(motion), motion.skeleton
     family = json.dumps([s.source_format, list(s.names), s.parents.tolist(), list(split.model_joints)])
     return ClipPoses(family, split.model_joints, np.asarray(motion.rotations[:, list(split.model_joints)], np.float32))

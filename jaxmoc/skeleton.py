@@ -268,19 +268,59 @@ def tree_depths(parents) -> np.ndarray:
     return depth
 
 
-def detect_cm_per_unit(height_units: float) -> float:
-    """Centimetres per file unit, guessed from a standing height in file units.
+#: Unit names :func:`jaxmoc.load` (``cm_per_unit="m"``) and the command line (``--unit m``) take:
+#: centimetres per unit ("cmu": the CMU database's, 2.54 / 0.45 cm).
+UNITS = {"cm": 1.0, "mm": 0.1, "m": 100.0, "inch": 2.54, "cmu": CM_PER_UNIT_CMU}
+#: A human's standing height (1.2-2.5 m) in each unit: ``(low, high)`` file units, the unit's name.
+_HUMAN_HEIGHTS = ((1.2, 2.5, "m"), (20.0, 45.0, "cmu"), (45.0, 120.0, "inch"), (120.0, 250.0, "cm"),
+                  (1200.0, 2500.0, "mm"))
 
-    A human is about 1.5-2 m tall (DESIGN.md §2): heights of 20-45 units are read as CMU's unit
-    (5.64 cm), 1.2-2.5 as metres, 45-120 as inches, 120-250 as centimetres, 1200-2500 as
-    millimetres. Anything else falls back to CMU's unit; pass ``cm_per_unit`` to say otherwise.
+
+def unit_guess(height_units: float) -> tuple[float, str | None]:
+    """``(cm per file unit, its name)`` guessed from a standing height in file units; the name is
+    None where the height fits no unit for a human (DESIGN.md §2), and CMU's unit is assumed.
+
+    A human is about 1.2-2.5 m tall: heights of 20-45 units are read as CMU's unit (5.64 cm),
+    1.2-2.5 as metres, 45-120 as inches, 120-250 as centimetres, 1200-2500 as millimetres.
     """
     h = float(height_units)
-    for low, high, cm in ((1.2, 2.5, 100.0), (20.0, 45.0, CM_PER_UNIT_CMU), (45.0, 120.0, 2.54),
-                          (120.0, 250.0, 1.0), (1200.0, 2500.0, 0.1)):
+    for low, high, name in _HUMAN_HEIGHTS:
         if low <= h < high:
-            return cm
-    return CM_PER_UNIT_CMU
+            return UNITS[name], name
+    return CM_PER_UNIT_CMU, None
+
+
+def detect_cm_per_unit(height_units: float) -> float:
+    """Centimetres per file unit, guessed from a standing height in file units (see
+    :func:`unit_guess`); anything that fits no unit falls back to CMU's. Pass ``cm_per_unit`` to
+    the readers to say otherwise."""
+    return unit_guess(height_units)[0]
+
+
+def unit_note(skeleton: "Skeleton", given: bool) -> str:
+    """How ``skeleton``'s unit was decided, in words (``given``: stated by the user)."""
+    cm, h = skeleton.cm_per_unit, skeleton.height()
+    if given:
+        return f"{cm:.4g} cm per file unit, as given"
+    _, name = unit_guess(h)
+    if name is None:
+        return (f"{cm:.4g} cm per file unit, assumed: the height, {h:.4g} units, fits no unit for a human's "
+                "1.2-2.5 m, so CMU's unit was taken (give --unit or --cm-per-unit)")
+    return f"{cm:.4g} cm per file unit ({name}), guessed from the height, {h:.4g} units (give --unit to say otherwise)"
+
+
+def cm_per_unit_of(value) -> float | None:
+    """A unit as the readers take it: None (guess it), a positive number of centimetres per file
+    unit, or a name in :data:`UNITS`."""
+    if value is None:
+        return None
+    if isinstance(value, str):
+        if value.lower() not in UNITS:
+            raise ValueError(f"unknown unit {value!r}: give one of {', '.join(UNITS)} or centimetres per unit")
+        return UNITS[value.lower()]
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or not (math.isfinite(value) and value > 0):
+        raise ValueError(f"cm_per_unit must be a positive number of centimetres per file unit or a unit name, got {value!r}")
+    return float(value)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

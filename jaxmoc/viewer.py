@@ -301,9 +301,10 @@ class _Source:
         return None if self.path is None else self.label
 
 
-def _read(source, skeleton, role: str = "motion") -> _Source:
+def _read(source, skeleton, role: str = "motion", reading: dict | None = None) -> _Source:
     """``source`` read and checked; ``role`` names an in-memory motion ("motion" or "original"),
-    and an original may not be a ``.jmoc``."""
+    and an original may not be a ``.jmoc``; ``reading`` (:func:`jaxmoc.load`'s ``cm_per_unit`` and
+    ``strict``) is how a BVH or AMC file is read."""
     from .codec import read_sections
     from .codec.header import read_skeleton
     from .io import check_input, load, read_input_bytes
@@ -319,7 +320,7 @@ def _read(source, skeleton, role: str = "motion") -> _Source:
         path = check_input(source)
         label = str(source)
         if path.suffix.lower() != ".jmoc":
-            motion = load(path, skeleton if path.suffix.lower() == ".amc" else None)
+            motion = load(path, skeleton if path.suffix.lower() == ".amc" else None, **(reading or {}))
             return _Source(label, path.name, motion.skeleton, motion.num_frames, motion=motion)
         if role == "original":
             raise InvalidMotionError(f"{label}: the original to compare with is a motion file (.bvh, or .amc with its .asf)")
@@ -353,7 +354,8 @@ def _figures(shown: Motion, source: _Source, window, positions: np.ndarray,
 
 
 def view(source, compare=None, *, skeleton=None, frames: tuple[int, int] | None = None, path=None,
-         force: bool = False, title: str | None = None, error_scale_cm: float | None = None) -> ViewerPage:
+         force: bool = False, title: str | None = None, error_scale_cm: float | None = None,
+         cm_per_unit: float | str | None = None, strict: bool = False) -> ViewerPage:
     """The viewer page of a ``.jmoc``, BVH or AMC file (or a Motion, or ``.jmoc`` bytes), with
     ``compare`` (the original it was made from: a BVH/AMC path or a Motion) beside it and the
     errors coloured.
@@ -361,7 +363,8 @@ def view(source, compare=None, *, skeleton=None, frames: tuple[int, int] | None 
     ``skeleton`` is the ASF of an AMC input or original (found beside the AMC otherwise);
     ``frames`` ``(start, stop)`` shows a window; ``path`` also writes the page (``force`` to
     replace it); ``error_scale_cm`` tops the colour scale (see :func:`page`). In a notebook the
-    returned page displays inline. Everything is checked (files,
+    returned page displays inline. BVH and AMC files are read with ``cm_per_unit`` and ``strict``
+    (see :func:`jaxmoc.load`). Everything is checked (files,
     skeletons, frame counts) before a ``.jmoc`` is decoded.
     """
     from .codec import decode
@@ -369,12 +372,13 @@ def view(source, compare=None, *, skeleton=None, frames: tuple[int, int] | None 
     from .kinematics import reference_positions
 
     _check_scale(error_scale_cm)
-    shown = _read(source, skeleton)
+    reading = {"cm_per_unit": cm_per_unit, "strict": strict}
+    shown = _read(source, skeleton, reading=reading)
     window = check_frames(frames, shown.frames) if frames is not None else None
     _check_length(window[1] - window[0] if window else shown.frames, shown.skeleton.num_points, shown.label)
     original = None
     if compare is not None:
-        reference = _read(compare, skeleton, "original")
+        reference = _read(compare, skeleton, "original", reading)
         _check_original(shown.skeleton, shown.frames, reference.skeleton, reference.frames, shown.label, reference.label)
         original = reference.motion if window is None else reference.motion.slice(*window)
     if shown.data is not None:

@@ -175,10 +175,11 @@ def test_minimal_bvh_parses():
     ],
 )
 def test_bad_bvh_names_file_and_line(tmp_path, text, line, message):
+    """Under ``strict`` (what a lenient read warns about is refused too)."""
     path = tmp_path / "bad.bvh"
     path.write_text(text)
     with pytest.raises(MotionFormatError, match=message) as info:
-        jaxmoc.load(path)
+        jaxmoc.load(path, strict=True)
     assert str(path) in str(info.value)
     assert info.value.line == line
 
@@ -237,7 +238,7 @@ def test_hostile_bvh_is_one_error_naming_file_and_line(tmp_path, case):
     text, line, message = HOSTILE_BVH[case]
     path = tmp_path / "hostile.bvh"
     path.write_text(text, encoding="utf-8")
-    raises_at(path, line, message, lambda: jaxmoc.load(path))
+    raises_at(path, line, message, lambda: jaxmoc.load(path, strict=True))
 
 
 def test_duplicate_names_checked_on_later_joints_too():

@@ -319,8 +319,8 @@ def c_write_oserror(tmp, data, mp):
 def c_bvh_truncated_motion(tmp, data, mp):
     lines, start = _motion_lines(WALK)
     bad = tmp / "trunc.bvh"
-    bad.write_text("".join(lines[: start + 600]))  # says 1247 frames, holds 600
-    return ["compress", bad, tmp / "out.jmoc"], f"{bad}:"
+    bad.write_text("".join(lines[: start + 600]))  # says 1247 frames, holds 600 (read with a warning, but --strict)
+    return ["compress", "--strict", bad, tmp / "out.jmoc"], f"{bad}:"
 
 
 def c_bvh_not_a_number(tmp, data, mp):
@@ -373,12 +373,12 @@ def _bvh_frame_1e308(tmp):
 
 def c_bvh_frames_99999999999(tmp, data, mp):
     bad, named = _bvh_frames_99999999999(tmp)
-    return ["info", bad], named
+    return ["info", "--strict", bad], named
 
 
 def c_bvh_frames_99999999999_compress(tmp, data, mp):
     bad, named = _bvh_frames_99999999999(tmp)
-    return ["compress", bad, tmp / "out.jmoc"], named
+    return ["compress", "--strict", bad, tmp / "out.jmoc"], named
 
 
 def c_bvh_frame_1e308(tmp, data, mp):
@@ -497,7 +497,7 @@ def c_view_original_truncated(tmp, data, mp):
     lines, start = _motion_lines(WALK)
     bad = tmp / "trunc.bvh"
     bad.write_text("".join(lines[: start + 600]))  # says 1247 frames, holds 600
-    return ["view", _jmoc(tmp, data), "--compare", bad], f"{bad}:"
+    return ["view", _jmoc(tmp, data), "--strict", "--compare", bad], f"{bad}:"
 
 
 def c_view_original_of_another_skeleton(tmp, data, mp):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import jaxmoc
-from jaxmoc.errors import JaxmocError, MotionFormatError
+from jaxmoc.errors import JaxmocError, MotionFormatError, MotionFormatWarning
 from jaxmoc.io import SAMPLES, asfamc, atomic_write, bvh, check_input, check_output, files
 
 from helpers import GOOD_BVH
@@ -93,7 +93,7 @@ def test_cli_info_and_errors(tmp_path):
     assert ok.returncode == 0 and "1247" in ok.stdout and "31 (7 End Sites" in ok.stdout
     bad = tmp_path / "bad.bvh"
     bad.write_text(GOOD_BVH.replace("0 1 0 0 0 0 11 21 31", "0 1 0"))
-    out = subprocess.run([sys.executable, "-m", "jaxmoc", "info", str(bad)], capture_output=True, text=True)
+    out = subprocess.run([sys.executable, "-m", "jaxmoc", "info", "--strict", str(bad)], capture_output=True, text=True)
     assert out.returncode == 2
     assert f"{bad}:20" in out.stderr and "Traceback" not in out.stderr
     missing = subprocess.run([sys.executable, "-m", "jaxmoc", "info", str(tmp_path / "nope.bvh")],
@@ -184,7 +184,9 @@ def test_readers_turn_os_errors_into_one_line(tmp_path, monkeypatch, error):
 def test_binary_file_is_one_line(tmp_path):
     path = tmp_path / "clip.bvh"
     path.write_bytes(b"HIERARCHY\n\xff\xfe\x00garbage")
-    one_line_error(MotionFormatError, path, "not a text file", lambda: jaxmoc.load(path))
+    one_line_error(MotionFormatError, path, "not a text file", lambda: jaxmoc.load(path, strict=True))
+    with pytest.warns(MotionFormatWarning, match="byte 10 .* read as Latin-1"):  # read as Latin-1, then its NUL
+        one_line_error(MotionFormatError, path, "control character U\\+0000", lambda: jaxmoc.load(path))
 
 
 def test_amc_without_asf_asks_for_skeleton(tmp_path):
@@ -203,9 +205,9 @@ def test_unknown_input_suffix(tmp_path):
     one_line_error(JaxmocError, path, "unknown motion format '.txt'", lambda: jaxmoc.load(path))
 
 
-@pytest.mark.parametrize("value", [0, -1.0, float("nan"), float("inf"), "two"])
+@pytest.mark.parametrize("value", [0, -1.0, float("nan"), float("inf"), "two", True])
 def test_load_refuses_bad_cm_per_unit(value):
-    with pytest.raises(JaxmocError, match="cm_per_unit must be a positive number"):
+    with pytest.raises(JaxmocError, match="unknown unit 'two'" if value == "two" else "cm_per_unit must be a positive number"):
         jaxmoc.load(WALK, cm_per_unit=value)
 
 

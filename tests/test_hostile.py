@@ -300,8 +300,8 @@ c_edit_blend_negative = _edit_case("--offset-root", "1", "0", "0", "--blend", "-
 def c_compress_into_a_new_folder_fails(tmp, f):
     lines, start = _walk_lines()
     bad = tmp / "bad.bvh"
-    bad.write_text("".join(lines[: start + 600]))  # says 1247 frames, holds fewer
-    return ["compress", bad, "--output-dir", tmp / "newdir" / "sub"], f"{bad}:"
+    bad.write_text("".join(lines[: start + 600]))  # says 1247 frames, holds fewer (refused under --strict)
+    return ["compress", "--strict", bad, "--output-dir", tmp / "newdir" / "sub"], f"{bad}:"
 
 
 def c_unpack_fails_on_a_later_clip(tmp, f):

@@ -155,7 +155,7 @@ def test_bad_inputs_are_refused_before_any_page(walk_jmoc, walk, tmp_path, monke
     truncated = tmp_path / "cut.bvh"
     truncated.write_text(WALK.read_text()[:5000])
     with pytest.raises(MotionFormatError, match="cut.bvh"):
-        viewer.view(walk_jmoc, truncated)
+        viewer.view(walk_jmoc, truncated, strict=True)
     far = walk.replace(skeleton=walk.skeleton.replace(offsets=walk.skeleton.offsets * 1e307))  # finite; FK overflows
     with np.errstate(over="ignore", invalid="ignore"), pytest.raises(InvalidMotionError, match="non-finite positions"):
         viewer.page(far)

@@ -475,7 +475,11 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
         if error <= bound:
             break
         scale *= 0.5 * bound / error
-        coded, error = trial(analytic * scale)
+        previous = error
+        try:
+            coded, error = trial(analytic * scale)
+        except InvalidMotionError:  # steps so fine that the codes overflow: the error does not come from them
+            raise _floor_error(settings, previous) from None
     else:
         raise _precision_error(settings, reference, s.cm_per_unit)
     low, high = math.log(scale), math.log(scale * settings.max_scale)
@@ -563,6 +567,14 @@ def _checked_file(code, steps, target: float, coded, error_of, bound: float, ref
             steps = steps * 0.97
         coded = code(steps, target)
     return None
+
+
+def _floor_error(settings: BoundedSettings, error_cm: float) -> InvalidMotionError:
+    """The motion keeps an error that no step removes: its decode cannot reproduce it at all."""
+    return InvalidMotionError(
+        f"the decoded motion stays {error_cm:.3g} cm from the original however fine the steps (an error of "
+        f"{settings.max_error_cm:g} cm was asked): something in the file is not represented; please report it "
+        "with the file")
 
 
 def _precision_error(settings: BoundedSettings, reference: np.ndarray, cm_per_unit: float) -> InvalidMotionError:

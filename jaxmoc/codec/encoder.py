@@ -18,13 +18,13 @@ import time
 
 import numpy as np
 
+from ..errors import InvalidMotionError, InvalidSettingsError
 from ..bitstream import encode_varints, pack, section_size
 from ..pga import PoseModel
 from ..pyramid import analyze, max_levels
 from ..skeleton import Motion
 from .header import MODEL_SECTION, check_limits, check_packed_ratio, model_section, skeleton_text
 from .layout import Layout, default_levels, split_motion
-from ..errors import InvalidSettingsError
 from .model import model_fields, quantize_model
 from .settings import CodecSettings
 
@@ -74,6 +74,12 @@ def encode(motion: Motion, settings: CodecSettings = CodecSettings(), *, positio
     end_points = s.end_points(settings.end_joints)
     check_limits(motion, len(end_points), settings.geodesics)  # before any work
     split = split_motion(motion)
+    if not split.model_joints:
+        raise InvalidMotionError(
+            f"{s.names[0]!r} has no joint below its root chain to model (a rigid object, a prop or a camera): "
+            "PGA/IK needs inner joints; compress it error-bounded: give max_error_cm",
+            cli=f"{s.names[0]!r} has no joint below its root chain to model (a rigid object, a prop or a camera): "
+                "PGA/IK needs inner joints; compress it error-bounded: give --max-error-cm CM")
     if positions is None:
         from ..kinematics import motion_global_positions
 

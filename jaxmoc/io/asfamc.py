@@ -15,8 +15,8 @@ import numpy as np
 
 from .. import quaternions as quat
 from ..errors import MotionFormatError
-from ..skeleton import Motion, Skeleton, detect_cm_per_unit
-from .bvh import MAX_JOINT_FRAMES, MAX_JOINTS, VALUE_LIMIT, read_text, text_lines
+from ..skeleton import Motion, Skeleton
+from .bvh import MAX_JOINT_FRAMES, MAX_JOINTS, VALUE_LIMIT, read_text, text_lines, with_unit
 
 __all__ = ["read_asf", "read_amc", "parse_asf", "parse_amc", "write_asf", "write_amc", "format_amc", "format_asf",
            "project_to_dofs", "project_bone"]
@@ -267,8 +267,7 @@ def parse_asf(text: str, path=None, cm_per_unit: float | None = None) -> Skeleto
     }
     skeleton = Skeleton(tuple(names), np.array(parents), offsets, tuple(channels), end_sites,
                         np.array(end_parents, np.int64), 1.0, "asf", asf)
-    cm = cm_per_unit if cm_per_unit is not None else detect_cm_per_unit(skeleton.height())
-    return skeleton.replace(cm_per_unit=float(cm))
+    return with_unit(skeleton, cm_per_unit, path)
 
 
 def _unplaced_error(bone: str, parent_of, parent_lines, bones, path):
@@ -289,9 +288,9 @@ def _unplaced_error(bone: str, parent_of, parent_lines, bones, path):
     raise MotionFormatError(path, bones[top]["line"], f"bone {top!r} is not in the :hierarchy")
 
 
-def read_asf(path, cm_per_unit: float | None = None) -> Skeleton:
+def read_asf(path, cm_per_unit: float | None = None, strict: bool = False) -> Skeleton:
     """Read an ASF skeleton file."""
-    return parse_asf(read_text(path), path, cm_per_unit)
+    return parse_asf(read_text(path, strict), path, cm_per_unit)
 
 
 def parse_amc(text: str, skeleton: Skeleton, path=None, frame_time: float = DEFAULT_AMC_FRAME_TIME) -> Motion:
@@ -378,9 +377,9 @@ def parse_amc(text: str, skeleton: Skeleton, path=None, frame_time: float = DEFA
     return Motion(skeleton, frame_time, root_positions, quat.make_continuous(rotations, axis=0))
 
 
-def read_amc(path, skeleton: Skeleton, frame_time: float = DEFAULT_AMC_FRAME_TIME) -> Motion:
+def read_amc(path, skeleton: Skeleton, frame_time: float = DEFAULT_AMC_FRAME_TIME, strict: bool = False) -> Motion:
     """Read an AMC motion for an ASF ``skeleton`` (see :func:`read_asf`)."""
-    return parse_amc(read_text(path), skeleton, path, frame_time)
+    return parse_amc(read_text(path, strict), skeleton, path, frame_time)
 
 
 def _acclaim_angles(q: np.ndarray, axes: str) -> np.ndarray:

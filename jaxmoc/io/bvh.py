@@ -15,8 +15,9 @@ import re
 import numpy as np
 
 from .. import quaternions as quat
-from ..errors import UNSHOWN_BEYOND_C0, MotionFormatError
-from ..skeleton import POSITION_CHANNELS, ROTATION_CHANNELS, Motion, Skeleton, detect_cm_per_unit, frame_time_problem
+from ..errors import UNSHOWN_BEYOND_C0, MotionFormatError, warn_format
+from ..skeleton import (POSITION_CHANNELS, ROTATION_CHANNELS, Motion, Skeleton, cm_per_unit_of, frame_time_problem,
+                        unit_guess)
 
 __all__ = [
     "read_bvh", "write_bvh", "parse_bvh", "format_bvh", "parse_hierarchy", "format_hierarchy", "channel_values",
@@ -99,18 +100,28 @@ def check_file_size(path, size: int) -> None:
                                 "split the file")
 
 
-def read_text(path: str | os.PathLike) -> str:
+def read_text(path: str | os.PathLike, strict: bool = False) -> str:
     """The text of a motion file (UTF-8, a leading byte order mark dropped); read failures raise
     :class:`MotionFormatError` naming the file. A file over :data:`MAX_FILE_BYTES`
-    is refused from its size before it is read."""
+    is refused from its size before it is read.
+
+    Text that is not UTF-8 (a Latin-1 comment or joint name, as older Windows tools write) is read
+    as Latin-1 with a :class:`~jaxmoc.errors.MotionFormatWarning` naming the first such byte; under
+    ``strict`` it is refused. A binary file still fails: its control bytes are refused by line
+    (:func:`text_lines`)."""
     try:
         with open(path, "rb") as f:
             check_file_size(path, os.fstat(f.fileno()).st_size)
-            text = f.read().decode("utf-8", errors="strict")
+            data = f.read()
+        try:
+            text = data.decode("utf-8", errors="strict")
+        except UnicodeDecodeError as e:
+            line = data.count(b"\n", 0, e.start) + 1
+            warn_format(path, line, f"byte {e.start} (0x{data[e.start]:02x}) is not UTF-8: the file is read as Latin-1",
+                        strict, refusal=f"not a text file (byte {e.start} is not UTF-8)")
+            text = data.decode("latin-1")
     except MotionFormatError:
         raise
-    except UnicodeDecodeError as e:
-        raise MotionFormatError(path, None, f"not a text file (byte {e.start} is not UTF-8)") from None
     except IsADirectoryError:
         raise MotionFormatError(path, None, "is a directory, not a file") from None
     except FileNotFoundError:
@@ -307,8 +318,18 @@ def _parse_hierarchy(src: _Lines, path) -> Skeleton:
     )
 
 
-def _with_unit(skeleton: Skeleton, cm_per_unit: float | None) -> Skeleton:
-    cm = cm_per_unit if cm_per_unit is not None else detect_cm_per_unit(skeleton.height())
+def with_unit(skeleton: Skeleton, cm_per_unit, path=None) -> Skeleton:
+    """``skeleton`` with its unit: ``cm_per_unit`` (a number or a name in
+    :data:`jaxmoc.skeleton.UNITS`), or None to guess it from the height; where the height fits no
+    unit for a human, CMU's is assumed with a :class:`~jaxmoc.errors.MotionFormatWarning` naming
+    ``path``: a bound in centimetres is only as true as the unit."""
+    cm = cm_per_unit_of(cm_per_unit)
+    if cm is None:
+        cm, name = unit_guess(skeleton.height())
+        if name is None:
+            warn_format(path, None, f"the skeleton's height, {skeleton.height():.4g} file units, fits no unit for a "
+                        f"human's 1.2-2.5 m: CMU's {cm:.4g} cm per unit is assumed; give the unit "
+                        "(--unit cm|mm|m|inch|cmu or --cm-per-unit X; cm_per_unit= in Python)")
     return skeleton.replace(cm_per_unit=float(cm))
 
 
@@ -323,11 +344,16 @@ def parse_hierarchy(text: str, path: str | os.PathLike | None = None, cm_per_uni
     lineno, tokens = src.next()
     if tokens is not None:
         raise MotionFormatError(path, lineno, f"unexpected {tokens[0]!r} after the hierarchy (a hierarchy alone expected)")
-    return _with_unit(skeleton, cm_per_unit)
+    return with_unit(skeleton, cm_per_unit, path)
 
 
-def parse_bvh(text: str, path: str | os.PathLike | None = None, cm_per_unit: float | None = None) -> Motion:
-    """Parse the text of a BVH file. ``path`` only names the file in error messages."""
+def parse_bvh(text: str, path: str | os.PathLike | None = None, cm_per_unit: float | None = None,
+              strict: bool = False) -> Motion:
+    """Parse the text of a BVH file. ``path`` only names the file in error messages.
+
+    A ``Frames:`` count that disagrees with the complete frame lines present, and lines after the
+    last frame that are not frames, are what real exporters write: the frames present are read,
+    with a :class:`~jaxmoc.errors.MotionFormatWarning` each. ``strict`` refuses such files."""
     src = _Lines(text, path)
     skeleton = _parse_hierarchy(src, path)
     lines = src.lines
@@ -356,23 +382,29 @@ def parse_bvh(text: str, path: str | os.PathLike | None = None, cm_per_unit: flo
         raise MotionFormatError(path, lineno, f"Frame Time: {why}")
 
     # Count the frame lines before allocating anything for them.
+    num_channels = skeleton.num_channels
     frame_rows = [i for i in range(src.pos, len(lines)) if lines[i].strip()]
+    if not strict:
+        frame_rows = _without_trailing_lines(frame_rows, lines, num_channels, path)
     found = len(frame_rows)
-    if found < num_frames:
-        raise MotionFormatError(
-            path, src.last, f"MOTION block truncated: 'Frames: {num_frames}' (line {frames_line}) declared "
-            f"{num_frames} frames but the file has {found} frame lines",
-        )
-    if found > num_frames:
+    if found != num_frames and (strict or not found):
+        if found < num_frames:
+            raise MotionFormatError(
+                path, src.last, f"MOTION block truncated: 'Frames: {num_frames}' (line {frames_line}) declared "
+                f"{num_frames} frames but the file has {found} frame lines",
+            )
         raise MotionFormatError(
             path, frame_rows[num_frames] + 1, f"more frame lines than Frames: {num_frames} says: declared "
             f"{num_frames} frames but the file has {found} frame lines",
         )
+    if found != num_frames:  # what exporters write (a count left from another take, frames appended): read what is there
+        warn_format(path, frames_line, f"'Frames: {num_frames}' but the file has {found} complete frame lines: "
+                    f"read those {found} (--strict refuses such a file)")
+        num_frames = found
     if num_frames * skeleton.num_joints > MAX_JOINT_FRAMES:
         raise MotionFormatError(path, frames_line, f"{num_frames} frames of {skeleton.num_joints} joints is more "
                                 f"than the {MAX_JOINT_FRAMES} joint-frames a motion may hold")
 
-    num_channels = skeleton.num_channels
     values = np.empty((num_frames, num_channels))
     for frame, row in enumerate(frame_rows):
         lineno = row + 1
@@ -400,7 +432,25 @@ def parse_bvh(text: str, path: str | os.PathLike | None = None, cm_per_unit: flo
         joint, chan = _channel_name(skeleton, bad_col)
         what = "a NaN or infinite value" if not np.isfinite(v) else f"{v:g}, out of range (more than {VALUE_LIMIT:g} in magnitude)"
         raise MotionFormatError(path, frame_rows[bad_frame] + 1, f"frame {bad_frame} holds {what} ({joint} {chan})")
-    return motion_from_channels(_with_unit(skeleton, cm_per_unit), frame_time, values)
+    return motion_from_channels(with_unit(skeleton, cm_per_unit, path), frame_time, values)
+
+
+def _without_trailing_lines(rows: list[int], lines: list[str], num_channels: int, path) -> list[int]:
+    """``rows`` (indices of the non-empty lines after ``Frame Time``) less the lines after the last
+    complete frame line (one with ``num_channels`` values) that are not frames, with a warning:
+    a truncated last frame, or an exporter's trailing notes. A short line followed by complete
+    frames is damage, not a trailer: it is kept, for the frame loop to refuse it by its line."""
+    complete = 0
+    while complete < len(rows) and len(lines[rows[complete]].split()) == num_channels:
+        complete += 1
+    rest = rows[complete:]
+    if not rest or any(len(lines[r].split()) == num_channels for r in rest):
+        return rows
+    first = lines[rest[0]].split()
+    warn_format(path, rest[0] + 1, f"{len(rest)} line{'s' if len(rest) > 1 else ''} after the last complete frame "
+                f"{'are' if len(rest) > 1 else 'is'} not a frame (this one has {len(first)} values, the hierarchy "
+                f"{num_channels} channels): ignored (--strict refuses such a file)")
+    return rows[:complete]
 
 
 def _channel_name(skeleton: Skeleton, column: int) -> tuple[str, str]:
@@ -411,9 +461,10 @@ def _channel_name(skeleton: Skeleton, column: int) -> tuple[str, str]:
     raise IndexError(column)
 
 
-def read_bvh(path: str | os.PathLike, cm_per_unit: float | None = None) -> Motion:
-    """Read a BVH file. ``cm_per_unit`` overrides the unit detected from the skeleton's height."""
-    return parse_bvh(read_text(path), path, cm_per_unit)
+def read_bvh(path: str | os.PathLike, cm_per_unit: float | None = None, strict: bool = False) -> Motion:
+    """Read a BVH file. ``cm_per_unit`` overrides the unit detected from the skeleton's height;
+    ``strict`` refuses what :func:`parse_bvh` and :func:`read_text` would read with a warning."""
+    return parse_bvh(read_text(path, strict), path, cm_per_unit, strict)
 
 
 def format_number(x: float) -> str:

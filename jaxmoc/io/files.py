@@ -18,7 +18,7 @@ from typing import Iterable
 from .asfamc import DEFAULT_AMC_FRAME_TIME, format_amc, format_asf, read_amc, read_asf
 from .bvh import as_bvh_layout, check_file_size, format_bvh, read_bvh
 from ..errors import JaxmocError, MotionFormatError, check_interrupted
-from ..skeleton import Motion, Skeleton
+from ..skeleton import Motion, Skeleton, cm_per_unit_of
 
 __all__ = ["load", "save", "atomic_write", "check_input", "check_output", "read_input_bytes", "sample_path", "find_asf",
            "SAMPLES"]
@@ -194,8 +194,9 @@ def load(
     path: str | os.PathLike,
     skeleton: str | os.PathLike | Skeleton | None = None,
     *,
-    cm_per_unit: float | None = None,
+    cm_per_unit: float | str | None = None,
     frame_time: float | None = None,
+    strict: bool = False,
 ) -> Motion:
     """Read a motion file: ``.bvh``, or ``.amc`` with its ASF (``skeleton="07.asf"``).
 
@@ -203,12 +204,20 @@ def load(
         path: the motion file.
         skeleton: for AMC, the ASF file (or a :class:`Skeleton` read from it). If omitted, an ASF
             beside the AMC whose name is a prefix of it (``07.asf`` for ``07_05.amc``) is used.
-        cm_per_unit: centimetres per file unit, overriding the unit detected from the height.
+        cm_per_unit: centimetres per file unit (a number, or a name of
+            :data:`jaxmoc.skeleton.UNITS`: ``"cm"``, ``"mm"``, ``"m"``, ``"inch"``, ``"cmu"``);
+            None guesses it from the skeleton's height, with a warning where no unit fits. It is
+            stored in the compressed file, and every bound in centimetres rests on it.
         frame_time: seconds per frame for AMC (which stores none; default 1/120 s).
+        strict: refuse what is otherwise read with a :class:`~jaxmoc.errors.MotionFormatWarning`:
+            a BVH ``Frames:`` count that disagrees with the frame lines present, lines after the
+            last frame that are not frames, text that is not UTF-8.
     """
     path = check_input(path)
-    if cm_per_unit is not None:
-        _positive(cm_per_unit, "cm_per_unit")
+    try:
+        cm_per_unit = cm_per_unit_of(cm_per_unit)
+    except ValueError as e:
+        raise JaxmocError(str(e)) from None
     if frame_time is not None:
         _positive(frame_time, "frame_time")
     suffix = path.suffix.lower()
@@ -216,13 +225,15 @@ def load(
         if skeleton is not None:
             raise JaxmocError(f"{path}: a BVH file holds its own skeleton; skeleton= is for AMC files",
                               cli=f"{path}: a BVH file holds its own skeleton; --skeleton is for AMC files")
-        return read_bvh(path, cm_per_unit)
+        return read_bvh(path, cm_per_unit, strict)
     if suffix == ".amc":
         if skeleton is None:
             skeleton = find_asf(path)
         if not isinstance(skeleton, Skeleton):
-            skeleton = read_asf(check_input(skeleton), cm_per_unit)
-        return read_amc(path, skeleton, frame_time or DEFAULT_AMC_FRAME_TIME)
+            skeleton = read_asf(check_input(skeleton), cm_per_unit, strict)
+        elif cm_per_unit is not None:
+            skeleton = skeleton.replace(cm_per_unit=cm_per_unit)
+        return read_amc(path, skeleton, frame_time or DEFAULT_AMC_FRAME_TIME, strict)
     if suffix == ".asf":
         raise JaxmocError(f"{path}: an ASF file holds a skeleton only; load the AMC with skeleton={str(path)!r}",
                           cli=f"{path}: an ASF file holds a skeleton only; load the AMC with --skeleton {path}")
