@@ -545,8 +545,16 @@ def _edit(args) -> int:
 
 
 def _edited(args, editing, source: Path, out: Path, moves, root_offset) -> int:
-    from .io import atomic_write, save
+    from .codec import read_sections
+    from .io import atomic_write, read_input_bytes, save
 
+    data = read_input_bytes(source)
+    sections, meta = read_sections(data, source)
+    if meta.get("representation") == "bounded":
+        return _edited_bounded(args, editing, source, out, moves, root_offset, data, meta)
+    if args.max_error_cm is not None:
+        raise JaxmocError(f"{source}: a PGA/IK file is edited through its trajectories and written with its own "
+                          "settings; --max-error-cm is for error-bounded files")
     stored = editing.load(source)
     _require_asf(stored.meta, source, out)
     cm = stored.skeleton.cm_per_unit
@@ -563,6 +571,35 @@ def _edited(args, editing, source: Path, out: Path, moves, root_offset) -> int:
     else:
         written = save(editing.apply(stored), out, force=args.force, inputs=(source,))
     print(f"{args.input} -> {', '.join(map(str, written))}")
+    return 0
+
+
+def _edited_bounded(args, editing, source: Path, out: Path, moves, root_offset, data: bytes, meta: dict) -> int:
+    """``edit`` of an error-bounded file: the decoded motion edited by IK on the edited joints'
+    chains, written as BVH/AMC, or encoded again at the file's bound (or ``--max-error-cm``)."""
+    from .codec import decode
+    from .io import atomic_write, save
+
+    _require_asf(meta, source, out)
+    cm = float(meta["cm_per_unit"])
+    edit = editing.MotionEdit(moves=tuple((name, tuple(v / cm for v in offset)) for name, offset in moves),
+                              root_offset=None if root_offset is None else tuple(v / cm for v in root_offset),
+                              frames=tuple(args.frames) if args.frames else None, blend=args.blend,
+                              pin_feet=args.pin_feet)
+    if args.max_error_cm is not None:
+        from .api import check_target_values
+
+        check_target_values(max_error_cm=args.max_error_cm)
+    if out.suffix.lower() != ".jmoc":
+        written = save(editing.edit_motion(decode(data, source).motion, edit), out, force=args.force, inputs=(source,))
+        print(f"{args.input} -> {', '.join(map(str, written))}: error-bounded, edited by IK on the edited joints' chains")
+        return 0
+    edited, report = editing.edit_bounded(data, edit, args.max_error_cm, source)
+    atomic_write(out, edited, force=args.force, inputs=(source,))
+    print(f"{args.input} -> {out}: error-bounded, every point within {report['bound_cm']:g} cm of the edited motion "
+          f"(measured {report['measured_max_error_cm']:.4g} cm); {report['bytes_before']} -> {report['bytes_after']} "
+          f"bytes; feet slide on the ground {report['foot_slide_cm_per_s_before']:.2f} -> "
+          f"{report['foot_slide_cm_per_s_after']:.2f} cm/s")
     return 0
 
 
@@ -803,7 +840,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", "-q", action="store_true", help="no progress line on the terminal")
     p.set_defaults(run=_eval)
 
-    p = sub.add_parser("edit", help="edit a .jmoc through its stored trajectories (writes .jmoc, .bvh or .amc)")
+    p = sub.add_parser("edit", help="edit a .jmoc: through its stored trajectories (PGA/IK), or its decoded motion "
+                                    "by IK on the edited joints' chains (error-bounded); writes .jmoc, .bvh or .amc")
     p.add_argument("input")
     p.add_argument("output")
     p.add_argument("--pin-feet", action="store_true", help="hold each foot still while it is on the ground")
@@ -812,6 +850,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--offset-root", nargs=3, metavar=("DX", "DY", "DZ"), help="move the whole body, cm")
     p.add_argument("--frames", nargs=2, type=int, metavar=("START", "STOP"), help="frame range of --move/--offset-root")
     p.add_argument("--blend", type=int, default=10, help="frames to ease in and out of the range (default 10)")
+    p.add_argument("--max-error-cm", type=float, metavar="CM",
+                   help="an error-bounded file: the bound it is encoded again at (default: its own)")
     p.add_argument("--force", action="store_true", help="overwrite the output")
     p.set_defaults(run=_edit)
 

@@ -24,12 +24,13 @@ import numpy as np
 
 from .codec import Stored, encode, read, reconstruct, settings_of
 from .pga import PoseModel
-from .errors import JaxmocError
+from .errors import InvalidMotionError, JaxmocError
 from .io import read_input_bytes
-from .metrics import contact_frames, contact_runs, lowest_points
+from .metrics import contact_frames, contact_runs, foot_slide, lowest_points
 from .skeleton import Motion
 
-__all__ = ["load", "blend_weights", "move_end_joint", "offset_root", "pin_feet", "feet", "apply", "to_jmoc"]
+__all__ = ["load", "blend_weights", "move_end_joint", "offset_root", "pin_feet", "feet", "apply", "to_jmoc",
+           "MotionEdit", "chain_of", "edit_targets", "edit_motion", "edit_bounded"]
 
 
 def load(path) -> Stored:
@@ -170,3 +171,205 @@ def to_jmoc(stored: Stored) -> bytes:
     settings = settings_of(stored.meta)
     names = tuple(stored.skeleton.point_names[e] for e in stored.end_points)
     return encode(motion, dataclasses.replace(settings, end_joints=names)).data
+
+
+# -- error-bounded files: the decoded motion, edited by IK on the edited joints' chains ----------
+
+#: Joints above an edited point that its IK turns (a foot's toe, ankle, knee and hip).
+CHAIN_JOINTS = 4
+#: Weight of each turn (radians) against the end-point error (skeleton heights) in that IK: it
+#: picks, among the poses that reach the target, the one nearest the decoded pose.
+TURN_WEIGHT = 1e-3
+
+
+@dataclasses.dataclass(frozen=True)
+class MotionEdit:
+    """An edit of a decoded motion (what :func:`edit_motion` does to an error-bounded file).
+
+    Attributes:
+        moves: ``((point name, (dx, dy, dz)), ...)``: offsets of points' paths, file units.
+        root_offset: ``(dx, dy, dz)`` of the whole body, file units, or None.
+        frames: ``(start, stop)`` the moves and the root offset apply to (None: every frame).
+        blend: frames to ease in and out of ``frames``.
+        pin_feet: hold each foot still while it is on the ground (contacts as :func:`pin_feet` finds them).
+        up_axis: the vertical axis (1: y up).
+    """
+
+    moves: tuple = ()
+    root_offset: tuple | None = None
+    frames: tuple[int, int] | None = None
+    blend: int = 0
+    pin_feet: bool = False
+    up_axis: int = 1
+
+
+def chain_of(skeleton, point: int, joints: int = CHAIN_JOINTS) -> tuple[int, ...]:
+    """The ``joints`` joints above point ``point`` (nearest first), the root left out: what an
+    edit of that point turns. Every point not below the last of them stays where it was."""
+    parents = skeleton.point_parents
+    chain, j = [], int(parents[point])
+    while j > 0 and len(chain) < joints:
+        chain.append(j)
+        j = int(parents[j])
+    return tuple(chain)
+
+
+def _point_index(skeleton, name: str) -> int:
+    names = skeleton.point_names
+    if name not in names:
+        ends = ", ".join(names[e] for e in skeleton.default_end_points())
+        raise InvalidMotionError(f"{name!r} is not a joint or End Site of this skeleton; its end joints are: {ends}")
+    return names.index(name)
+
+
+def _feet(skeleton, positions: np.ndarray, up_axis: int) -> list[int]:
+    ends = list(skeleton.default_end_points())
+    return [ends[i] for i in lowest_points(positions[:, ends], 2, up_axis)]
+
+
+def edit_targets(motion: Motion, edit: MotionEdit, positions: np.ndarray):
+    """``(points, targets (T, P, 3), weights (T, P), root_positions (T, 3))``: where the edit sends
+    each edited point (file units) and how much of each frame is edited (0: not at all)."""
+    s, n = motion.skeleton, motion.num_frames
+    w_range = blend_weights(n, edit.frames or (0, n), edit.blend)
+    root = np.array(motion.root_positions, np.float64)
+    shift = np.zeros((n, 3))
+    if edit.root_offset is not None:  # the whole body, rigidly: no IK
+        shift = w_range[:, None] * np.asarray(edit.root_offset, np.float64)
+        root = root + shift
+    moved = positions + shift[:, None]
+    points, targets, weights = [], [], []
+    for name, offset in edit.moves:
+        p = _point_index(s, name)
+        if not chain_of(s, p):
+            raise InvalidMotionError(f"{name!r} has no joint above it but the root: move the body with the root offset")
+        points.append(p)
+        targets.append(moved[:, p] + w_range[:, None] * np.asarray(offset, np.float64))
+        weights.append(w_range)
+    if edit.pin_feet:
+        h = s.height()
+        for p in _feet(s, moved, edit.up_axis):
+            track = moved[:, p].copy()
+            w_pin = np.zeros(n)
+            contact = contact_frames(track[:, None], edit.up_axis, h, motion.frame_time)[:, 0]
+            for start, stop in contact_runs(contact):
+                if stop - start < 2:
+                    continue
+                pinned = track[start:stop].mean(axis=0)
+                pinned[edit.up_axis] = track[start:stop, edit.up_axis].min()
+                w = blend_weights(n, (start, stop), 4)
+                track = (1 - w[:, None]) * track + w[:, None] * pinned
+                w_pin = np.maximum(w_pin, w)
+            if p in points:  # moved and pinned: the pin holds the moved path
+                i = points.index(p)
+                targets[i] = (1 - w_pin[:, None]) * targets[i] + w_pin[:, None] * (track + targets[i] - moved[:, p])
+                weights[i] = np.maximum(weights[i], w_pin)
+            else:
+                points.append(p), targets.append(track), weights.append(w_pin)
+    if not points:
+        return (), np.zeros((n, 0, 3)), np.zeros((n, 0)), root
+    return tuple(points), np.stack(targets, axis=1), np.stack(weights, axis=1), root
+
+
+def _chain_solve(kinematics, root, rotations, targets, translations, *, chain: tuple, points: tuple, scale: float):
+    """Per frame, turns ``(C, 3)`` (rotation vectors) of the ``chain`` joints that put ``points``
+    on ``targets`` ``(P, 3)``: Levenberg-Marquardt, vmapped over the frames (jitted with
+    :func:`_chain_program`)."""
+    import jax
+    import optimistix as optx
+
+    from . import quaternions as quat
+
+    chain_index, point_index = np.asarray(chain), np.asarray(points)
+
+    def residual(turns, frame):
+        root_p, local, target, tr = frame
+        turned = local.at[chain_index].set(quat.multiply(local[chain_index], quat.exp(turns)))
+        reached = kinematics.positions(root_p, turned, tr)[point_index]
+        return jnp.concatenate([((reached - target) / scale).reshape(-1), TURN_WEIGHT * turns.reshape(-1)])
+
+    solver = optx.LevenbergMarquardt(rtol=1e-8, atol=1e-8)
+
+    def one(root_p, local, target, tr):
+        start = jnp.zeros((len(chain), 3), root_p.dtype)
+        return optx.least_squares(residual, solver, start, args=(root_p, local, target, tr), max_steps=64,
+                                  throw=False).value
+
+    tr_axis = None if translations is None else 0
+    return jax.vmap(one, in_axes=(0, 0, 0, tr_axis))(root, rotations, targets, translations)
+
+
+_CHAIN_PROGRAMS: dict = {}
+
+
+def _chain_program():
+    """:func:`_chain_solve` jitted once per process (its programs per chain, points and frame bucket)."""
+    import jax
+
+    if "solve" not in _CHAIN_PROGRAMS:
+        _CHAIN_PROGRAMS["solve"] = jax.jit(_chain_solve, static_argnames=("chain", "points", "scale"))
+    return _CHAIN_PROGRAMS["solve"]
+
+
+def edit_motion(motion: Motion, edit: MotionEdit) -> Motion:
+    """The motion with ``edit`` applied: the root offset rigidly, moved and pinned points by IK on
+    the joints of their chains (:func:`chain_of`), on the frames the edit touches. Every other
+    joint keeps its rotation, so every point outside the chains' subtrees moves only with the root
+    offset; bone lengths never change. The IK solves in float64 (as the decoder's)."""
+    import jax
+
+    from .kinematics import Kinematics, reference_positions
+
+    positions = reference_positions(motion)
+    points, targets, weights, root = edit_targets(motion, edit, positions)
+    rotations = np.array(motion.rotations, np.float64)
+    frames = np.nonzero(weights.max(axis=1) > 0)[0] if len(points) else np.zeros(0, np.int64)
+    if len(frames):
+        chains = [chain_of(motion.skeleton, p) for p in points]
+        chain = tuple(dict.fromkeys(j for c in chains for j in c))  # a joint in two chains is turned once
+        translations = motion.joint_translations
+        # the frames padded to a power of two (by repeating the last): one program per bucket, not per count
+        padded = np.concatenate([frames, np.repeat(frames[-1:], (1 << max(6, (len(frames) - 1).bit_length())) - len(frames))])
+        with jax.enable_x64(True):
+            kin = Kinematics.from_skeleton(motion.skeleton, jnp.float64)
+            turns = np.asarray(_chain_program()(
+                kin, jnp.asarray(root[padded]), jnp.asarray(rotations[padded]), jnp.asarray(targets[padded]),
+                None if translations is None else jnp.asarray(translations[padded], jnp.float64),
+                chain=chain, points=points, scale=float(motion.skeleton.height())))[: len(frames)]
+        from . import quaternions as quat
+
+        turned = quat.multiply(rotations[frames][:, list(chain)], quat.exp(turns))
+        rotations[np.ix_(frames, list(chain))] = turned
+    return dataclasses.replace(motion, root_positions=root, rotations=rotations)
+
+
+def edit_bounded(data: bytes, edit: MotionEdit, max_error_cm: float | None = None, path=None):
+    """Edit an error-bounded ``.jmoc``: decode, :func:`edit_motion`, and encode again at the file's
+    own bound (or ``max_error_cm``). Returns ``(bytes, report)``; ``report`` holds the bytes before
+    and after, the bound, the error the encoder measured against the edited motion, and the feet's
+    slide over their contacts before and after (``foot_slide_cm_per_s_before``, ``..._after``:
+    :func:`jaxmoc.metrics.foot_slide` of the two lowest end joints, contacts found on the decoded
+    input). The re-encoded file keeps every point within the bound of the edited motion, so every
+    point outside the edited chains stays within it of the input's decode; a bound of ``E`` cm
+    lets a pinned foot jitter by up to ``E`` from frame to frame, which its slide averages out."""
+    from .codec import BoundedSettings, decode, encode_bounded
+    from .kinematics import reference_positions
+
+    decoded = decode(data, path)
+    if decoded.meta.get("representation") != "bounded":
+        raise JaxmocError("edit_bounded edits error-bounded files; edit a PGA/IK file through its trajectories "
+                          "(editing.load, then apply or to_jmoc)")
+    before = decoded.motion
+    bound = float(decoded.meta["bound_cm"]) if max_error_cm is None else float(max_error_cm)
+    edited = edit_motion(before, edit)
+    encoded = encode_bounded(edited, BoundedSettings(bound))
+    s, cm = before.skeleton, before.skeleton.cm_per_unit
+    positions = reference_positions(before)
+    feet = _feet(s, positions, edit.up_axis)
+    contact = contact_frames(positions[:, feet], edit.up_axis, s.height(), before.frame_time)
+    after = reference_positions(decode(encoded.data).motion)
+    report = {"bytes_before": len(data), "bytes_after": len(encoded.data), "bound_cm": bound,
+              "measured_max_error_cm": encoded.measured_max_error_cm,
+              "foot_slide_cm_per_s_before": foot_slide(positions[:, feet], contact, before.frame_time, edit.up_axis) * cm,
+              "foot_slide_cm_per_s_after": foot_slide(after[:, feet], contact, before.frame_time, edit.up_axis) * cm}
+    return encoded.data, report

@@ -144,6 +144,22 @@ def foot_skate(original: np.ndarray, decoded: np.ndarray, up_axis: int, height: 
     return float(np.mean(speed_b[contact]) - np.mean(speed_a[contact]))
 
 
+def foot_slide(feet: np.ndarray, contact: np.ndarray, frame_time: float, up_axis: int = 1) -> float:
+    """How far feet slide while on the ground (file units per second): over every contact run of
+    ``contact`` ``(T, F)`` of two frames or more, the horizontal distance between a foot's
+    ``feet`` ``(T, F, 3)`` position at the run's first and last frame, summed and divided by the
+    runs' total duration. Jitter within a run cancels: what is left is the foot's slide."""
+    p = np.asarray(feet, np.float64)
+    horizontal = [a for a in range(3) if a != up_axis]
+    distance = duration = 0.0
+    for f in range(p.shape[1]):
+        for start, stop in contact_runs(contact[:, f]):
+            if stop - start >= 2:
+                distance += float(np.linalg.norm(p[stop - 1, f, horizontal] - p[start, f, horizontal]))
+                duration += (stop - 1 - start) * frame_time
+    return distance / duration if duration else 0.0
+
+
 def lowest_points(positions: np.ndarray, count: int = 2, up_axis: int = 1) -> list[int]:
     """Columns of ``(T, P, 3)`` positions lowest on average along ``up_axis``, lowest first: given
     the end points' paths, the feet."""

@@ -113,6 +113,9 @@ def test_library_windows_and_the_sampler(library_of_cuts, walk_cuts):
     _same_rotations(b["rotations"][0], jaxmoc.decompress(files[clip]).rotations[b["start"][0] : b["start"][0] + 64])
 
 
+#: What the decoder promises of a PGA/IK decode on another CPU: every point within this (cm).
+PGA_IK_REPRODUCIBLE_CM = 0.01
+
 ISA_SCRIPT = """
 import sys, numpy as np, jaxmoc
 from jaxmoc.codec import decode
@@ -126,8 +129,8 @@ np.savez(sys.argv[1], *[out[n] for n in sys.argv[2:]])
 
 def test_decodes_agree_across_cpu_code_paths(encoded, tmp_path):
     """The same files decoded under XLA's SSE4.2 code path (a subprocess) and this machine's own
-    (AVX2 or wider, in this process): error-bounded within 1e-4 cm at every point; PGA/IK as the
-    version-1 fixture test holds it (see there)."""
+    (AVX2 or wider, in this process): error-bounded within 1e-4 cm at every point, PGA/IK (the
+    version-1 fixture) within 0.01 cm."""
     import os
     import subprocess
     import sys
@@ -143,7 +146,6 @@ def test_decodes_agree_across_cpu_code_paths(encoded, tmp_path):
     here = [np.asarray(jaxmoc.global_positions(m), np.float64) * m.skeleton.cm_per_unit
             for m in (decode(bounded.read_bytes()).motion, decode(pga.read_bytes()).motion)]
     assert np.abs(other["arr_0"] - here[0]).max() < 1e-4
-    walk = jaxmoc.load(jaxmoc.sample_path("walk"))
-    original = reference_positions(walk)[:256] * walk.skeleton.cm_per_unit  # cm, as the decodes above
-    assert _distortion(original, other["arr_1"]) == pytest.approx(_distortion(original, here[1]), abs=0.1)
-    np.testing.assert_allclose(other["arr_1"][:, 0], here[1][:, 0], atol=1e-4)  # the root's stored trajectory
+    # the IK solves in float64 (jaxmoc.ik.solve.SOLVE_DTYPE): every point of the PGA/IK decode
+    # within 0.01 cm (measured 3.4e-5 cm; in float32 it was 2.6-3 cm, the IK's null space)
+    assert np.linalg.norm(other["arr_1"] - here[1], axis=-1).max() < PGA_IK_REPRODUCIBLE_CM

@@ -185,10 +185,11 @@ def _distortion(a, b):
 
 def test_the_version_1_fixture_decodes_as_before():
     """A PGA/IK file written by the version-1 codec (tests/data; the walk's first 256 frames), and
-    its decode at that time. The stored trajectories decode exactly on any CPU; the IK's inner
-    joints do not (its null space: other CPUs' float rounding leads the solve to other poses with
-    the same end points, up to 3 cm apart, see the README), so they are held to what the codec
-    promises of them, the distortion and the worst point against the original."""
+    its decode at that time. The stored trajectories decode exactly; the IK's inner joints were
+    solved in float32 then, on one machine, whose rounding picked its poses in the IK's null space
+    (other poses with the same end points, up to 4 cm apart): today's float64 solve, the same on
+    every CPU (test_batch), is held to what the codec promises of them, the distortion and the
+    worst point against the original."""
     data = (ROOT / "tests" / "data" / "v1_walk_256.jmoc").read_bytes()
     expected = np.load(ROOT / "tests" / "data" / "v1_walk_256_decoded.npz")["positions"]
     assert container_version(data) == 1

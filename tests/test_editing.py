@@ -70,3 +70,87 @@ def test_blend_weights_shape():
     w = editing.blend_weights(100, (30, 60), 10)
     assert w[:20].max() == 0 and w[30:60].min() == 1 and w[70:].max() == 0
     assert np.all(np.diff(w[20:31]) >= 0) and np.all(np.diff(w[59:71]) <= 0)
+
+
+# -- error-bounded files: the decoded motion edited by IK on the edited joints' chains ----------
+
+
+@pytest.fixture(scope="module")
+def bounded_walk(tmp_path_factory):
+    """The bundled walk's first 300 frames as an error-bounded file at 1 cm, and its decode."""
+    walk = jaxmoc.load(jaxmoc.sample_path("walk")).slice(0, 300)
+    path = tmp_path_factory.mktemp("bounded_edit") / "walk.jmoc"
+    path.write_bytes(jaxmoc.compress(walk, max_error_cm=1.0, representation="bounded"))
+    return path, jaxmoc.decompress(path.read_bytes())
+
+
+def _outside(skeleton, chains):
+    """The points not below the top joint of any of ``chains``: what an edit of them leaves alone."""
+    tops, parents, outside = {c[-1] for c in chains}, skeleton.point_parents, []
+    for p in range(len(parents)):
+        a = p
+        while a >= 0 and a not in tops:
+            a = int(parents[a])
+        if a < 0:
+            outside.append(p)
+    return outside
+
+
+def test_pinning_the_feet_of_an_error_bounded_file_keeps_the_bound_and_lowers_the_slide(bounded_walk, tmp_path):
+    """``jaxmoc edit --pin-feet`` on an error-bounded file: the feet held by leg IK (toe, ankle, knee,
+    hip), encoded again at the file's bound; every point outside the legs within that bound of the
+    input's decode, the feet sliding less on the ground, and the file decoding."""
+    from jaxmoc.cli import main
+
+    path, before = bounded_walk
+    out = tmp_path / "pinned.jmoc"
+    assert main(["edit", str(path), str(out), "--pin-feet"]) == 0
+    data, report = editing.edit_bounded(path.read_bytes(), editing.MotionEdit(pin_feet=True))
+    assert out.read_bytes() == data  # the command line is this function
+    after = jaxmoc.decompress(data)
+    s, cm = before.skeleton, before.skeleton.cm_per_unit
+    pb, pa = jaxmoc.global_positions(before), jaxmoc.global_positions(after)
+    feet = editing._feet(s, pb, 1)
+    outside = _outside(s, [editing.chain_of(s, f) for f in feet])
+    assert len(outside) == s.num_points - 2 * 5  # the legs: hip, knee, ankle, toe and the toe's End Site
+    assert np.linalg.norm(pa[:, outside] - pb[:, outside], axis=-1).max() * cm <= 1.0
+    assert report["bound_cm"] == 1.0 and report["measured_max_error_cm"] <= 1.0
+    assert report["foot_slide_cm_per_s_after"] < 0.7 * report["foot_slide_cm_per_s_before"], report
+    assert report["bytes_before"] == path.stat().st_size and report["bytes_after"] == len(data)
+
+
+def test_a_moved_point_of_an_error_bounded_file_lands_and_the_rest_stays(bounded_walk, tmp_path):
+    """``--move`` to a BVH (no re-encode): on the edited frames the wrist is where it was sent; every
+    point outside its arm's chain is exactly where the input's decode put it; bones keep their length."""
+    path, before = bounded_walk
+    s, cm = before.skeleton, before.skeleton.cm_per_unit
+    edit = editing.MotionEdit(moves=(("LeftWrist", (0.0, 10.0 / cm, 0.0)),), frames=(100, 200), blend=10)
+    edited = editing.edit_motion(before, edit)
+    pb, pe = jaxmoc.global_positions(before), jaxmoc.global_positions(edited)
+    wrist = s.point_names.index("LeftWrist")
+    points, targets, weights, _ = editing.edit_targets(before, edit, pb.astype(np.float64))
+    touched = weights[:, 0] > 0
+    assert touched.sum() == 100 + 2 * 9 and np.all(weights[100:200, 0] == 1)
+    assert np.linalg.norm(pe[touched, wrist] - targets[touched, 0], axis=-1).max() * cm < 0.01
+    np.testing.assert_allclose((pe[150, wrist] - pb[150, wrist]) * cm, [0, 10, 0], atol=0.01)
+    outside = _outside(s, [editing.chain_of(s, wrist)])
+    np.testing.assert_allclose(pe[:, outside], pb[:, outside], atol=1e-5)
+    np.testing.assert_allclose(pe[~touched], pb[~touched], atol=1e-5)  # frames the edit leaves alone
+    def bones(p):
+        return np.linalg.norm(p[:, 1 : s.num_joints] - p[:, s.parents[1:]], axis=-1)
+
+    np.testing.assert_allclose(bones(pe), bones(pb), atol=1e-4)
+
+
+def test_impossible_edits_of_an_error_bounded_file_are_one_line(bounded_walk, tmp_path, capsys):
+    from jaxmoc.cli import main
+
+    path, _ = bounded_walk
+    for args, words in ((["--move", "Nope", "0", "1", "0"], f"{path}: 'Nope' is not a joint or End Site"),
+                        (["--move", "Hips", "0", "1", "0"], "no joint above it"),
+                        (["--pin-feet", "--max-error-cm", "0"], "--max-error-cm must be a positive number")):
+        capsys.readouterr()
+        assert main(["edit", str(path), str(tmp_path / "x.jmoc"), *args]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("jaxmoc: error: ") and words in err[0], err
+        assert not (tmp_path / "x.jmoc").exists()

@@ -97,7 +97,8 @@ def _read_sections_pga(sections: dict, meta: dict, path, synthesize_tracks: bool
     meta_offset = sections[b"META"][1]
     if meta["representation"] != "pga":
         raise JmocFormatError(path, meta_offset, "this file is error-bounded: it stores every joint's "
-                              "rotation, not end-joint trajectories to edit or solve; decode it with decompress")
+                              "rotation, not end-joint trajectories to solve; decode it with decompress, edit it with "
+                              "jaxmoc.editing.edit_bounded (jaxmoc edit)")
     try:
         return _read_pga(sections, meta, path, synthesize_tracks)
     except JmocFormatError:

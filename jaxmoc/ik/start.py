@@ -67,5 +67,5 @@ def interpolate_keys(key_t: np.ndarray, key_index: np.ndarray, n: int) -> np.nda
     if len(key_index) == 1:
         return np.repeat(key_t[:1], n, axis=0)
     span = key_index[right] - key_index[left]
-    w = np.clip((frames - key_index[left]) / span, 0.0, 1.0)[:, None].astype(np.float32)
+    w = np.clip((frames - key_index[left]) / span, 0.0, 1.0)[:, None].astype(key_t.dtype)
     return key_t[left] * (1 - w) + key_t[right] * w
