@@ -98,6 +98,9 @@ def encode_motion(motion: Motion, settings: CodecSettings | None = None, *, fixe
             if representation == "bounded":
                 raise
             refusals.append(e)
+    if representation == "auto" and candidates and shared_model is None and not _pga_could_be_smaller(
+            motion, settings, set(fixed), len(candidates[0].data)):
+        return candidates[0]  # the PGA/IK search cannot make a smaller file than the one in hand
     if representation == "pga" or (representation == "auto" and _pga_can_meet(motion, settings, max_error_cm, shared_model)):
         try:
             pga = choose_settings(motion, target_distortion, max_end_joint_error_cm, settings, fixed=set(fixed),
@@ -155,6 +158,16 @@ def _keeps_bound(motion: Motion, data: bytes, max_error_cm: float) -> bool:
     error = position_errors(reference_positions(motion), reference_positions(decode(data).motion),
                             motion.skeleton.cm_per_unit)
     return error["max_cm"] <= max_error_cm - DECODE_TOLERANCE_CM
+
+
+def _pga_could_be_smaller(motion: Motion, settings: CodecSettings, fixed: set, bytes_in_hand: int) -> bool:
+    """Whether the PGA/IK search could write a file under ``bytes_in_hand`` (see
+    :func:`jaxmoc.rate.smallest_pga_bytes`): where it could not, it is skipped, so a short clip,
+    whose pose model alone outweighs its error-bounded file, compresses in a fraction of the time."""
+    from .rate import smallest_pga_bytes
+
+    smallest = smallest_pga_bytes(motion, settings, fixed)
+    return smallest is None or smallest < bytes_in_hand
 
 
 def _pga_can_meet(motion: Motion, settings: CodecSettings, max_error_cm: float | None, shared_model=None) -> bool:

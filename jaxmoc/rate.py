@@ -40,7 +40,8 @@ from .kinematics import motion_global_positions, reference_positions
 from .pga import PoseModel
 from .skeleton import Motion
 
-__all__ = ["RateResult", "choose_settings", "BoundedResult", "choose_bound", "OnTrial", "PLANNED_TRIALS"]
+__all__ = ["RateResult", "choose_settings", "smallest_pga_bytes", "BoundedResult", "choose_bound", "OnTrial",
+           "PLANNED_TRIALS"]
 
 #: ``on_trial(trial, planned)``: after each trial of a search, the trial's record (``index`` from
 #: 1, ``representation``, ``bytes``, ``decoded``, ``distortion``, ``ok``, ...; a PGA/IK trial
@@ -54,6 +55,8 @@ PLANNED_TRIALS = {"pga": 10, "bounded": 5}
 K_CANDIDATES = (4, 6, 8, 10, 12, 14, 16, 20, 24, 28, 32, 40, 48)
 DROP_CANDIDATES = (1, 3)
 FINE = dict(position_step_cm=0.2, root_step_cm=0.2, rotation_step_deg=0.2)
+#: The settings the step-scale search scales together.
+STEP_FIELDS = tuple(FINE)
 #: The fine steps as a scale of the default ones (the scale searches' first passing point).
 FINE_SCALE = FINE["position_step_cm"] / CodecSettings().position_step_cm
 #: A k probe that still misses the target and is not 2 % better than the k before it ends the
@@ -178,6 +181,26 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
             f"(best distortion seen {min(t['distortion'] for t in trials if t['decoded']):.2f}); "
             "loosen the target or raise --geodesics")
     return RateResult(best[1], best[2], best[3], trials)
+
+
+def smallest_pga_bytes(motion: Motion, base: CodecSettings = CodecSettings(), fixed: set[str] = frozenset()) -> int | None:
+    """The bytes of the smallest file :func:`choose_settings` could write for ``motion``: the
+    corner of its search space (the fewest geodesics and end joints it tries, the most dropped
+    levels, steps at the scale search's coarsest; the fields in ``fixed`` as ``base`` has them),
+    encoded without a decode. Every trial of the search has at least its geodesics and end
+    joints, at most its dropped levels and steps, and is measured no smaller (tested); None where
+    the clip has no pose to model or cannot take these settings."""
+    from .codec.layout import split_motion
+
+    joints = split_motion(motion).model_joints
+    if not joints:
+        return None
+    corner = {"geodesics": min(K_CANDIDATES[0], 3 * len(joints)), "drop_levels": max(DROP_CANDIDATES),
+              "end_joints": "merged", **{f: getattr(CodecSettings(), f) * ScaleSearch.HIGH for f in STEP_FIELDS}}
+    try:
+        return len(encode(motion, dataclasses.replace(base, **{f: v for f, v in corner.items() if f not in fixed})).data)
+    except JaxmocError:
+        return None
 
 
 class ScaleSearch:

@@ -83,6 +83,8 @@ def test_auto_keeps_the_smaller_representation_that_meets_the_targets(walk, monk
 
     monkeypatch.setattr(jaxmoc.api, "choose_bound", lambda motion, **targets: candidate(sizes[0], "bounded"))
     monkeypatch.setattr(jaxmoc.api, "choose_settings", lambda *a, **k: candidate(sizes[1], "pga"))
+    # these files are tens of bytes: no real PGA/IK file is that small, so the search would be skipped
+    monkeypatch.setattr(jaxmoc.api, "_pga_could_be_smaller", lambda *a: True)
     assert encode_motion(walk, SETTINGS, target_distortion=12.0).representation == winner
 
 

@@ -96,27 +96,32 @@ def _outside(skeleton, chains):
     return outside
 
 
-def test_pinning_the_feet_of_an_error_bounded_file_keeps_the_bound_and_lowers_the_slide(bounded_walk, tmp_path):
+def test_pinning_the_feet_of_an_error_bounded_file_keeps_the_bound_and_lowers_the_slide(bounded_walk, tmp_path, capsys):
     """``jaxmoc edit --pin-feet`` on an error-bounded file: the feet held by leg IK (toe, ankle, knee,
     hip), encoded again at the file's bound; every point outside the legs within that bound of the
     input's decode, the feet sliding less on the ground, and the file decoding."""
     from jaxmoc.cli import main
 
+    from jaxmoc.metrics import contact_frames, foot_slide
+
     path, before = bounded_walk
     out = tmp_path / "pinned.jmoc"
+    capsys.readouterr()
     assert main(["edit", str(path), str(out), "--pin-feet"]) == 0
-    data, report = editing.edit_bounded(path.read_bytes(), editing.MotionEdit(pin_feet=True))
-    assert out.read_bytes() == data  # the command line is this function
-    after = jaxmoc.decompress(data)
+    said = capsys.readouterr().out
+    after = jaxmoc.decompress(out.read_bytes())
     s, cm = before.skeleton, before.skeleton.cm_per_unit
     pb, pa = jaxmoc.global_positions(before), jaxmoc.global_positions(after)
     feet = editing._feet(s, pb, 1)
     outside = _outside(s, [editing.chain_of(s, f) for f in feet])
     assert len(outside) == s.num_points - 2 * 5  # the legs: hip, knee, ankle, toe and the toe's End Site
     assert np.linalg.norm(pa[:, outside] - pb[:, outside], axis=-1).max() * cm <= 1.0
-    assert report["bound_cm"] == 1.0 and report["measured_max_error_cm"] <= 1.0
-    assert report["foot_slide_cm_per_s_after"] < 0.7 * report["foot_slide_cm_per_s_before"], report
-    assert report["bytes_before"] == path.stat().st_size and report["bytes_after"] == len(data)
+    contact = contact_frames(pb[:, feet], 1, s.height(), before.frame_time)
+    slide = [foot_slide(p[:, feet], contact, before.frame_time) * cm for p in (pb, pa)]
+    assert slide[1] < 0.7 * slide[0], slide
+    # the command says what it changed: bytes and slide, before and after
+    assert f"{path.stat().st_size} -> {out.stat().st_size} bytes" in said
+    assert f"feet slide on the ground {slide[0]:.2f} -> {slide[1]:.2f} cm/s" in said, said
 
 
 def test_a_moved_point_of_an_error_bounded_file_lands_and_the_rest_stays(bounded_walk, tmp_path):

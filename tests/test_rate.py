@@ -151,3 +151,25 @@ def test_the_search_does_not_stop_where_its_model_disagrees_with_a_decode():
     search.record(6.3, 0.6)  # passes with room
     search.record(15.9, 5.0)  # far past the target: the fitted model puts the target below 6.3
     assert search.next() == pytest.approx((6.3 * 15.9) ** 0.5)  # a bisection step, not a stop
+
+
+def test_no_trial_of_the_search_is_smaller_than_its_smallest_file(walk, chosen):
+    """What lets ``auto`` skip the PGA/IK search: the corner of its search space, encoded without
+    a decode, is no larger than any file the search writes (here with the module's fixed fields)."""
+    from jaxmoc.rate import smallest_pga_bytes
+
+    smallest = smallest_pga_bytes(walk, CodecSettings(geodesics=12, ik=IK), FIXED)
+    assert smallest is not None and all(t["bytes"] >= smallest for t in chosen.trials)
+
+
+def test_a_short_clip_skips_a_pga_search_that_cannot_win(walk):
+    """100 frames at 1 cm: the pose model alone outweighs the error-bounded file, so no PGA/IK
+    trial is run (nor its probe decoded) and the error-bounded file is the answer."""
+    from jaxmoc.api import encode_motion
+    from jaxmoc.rate import smallest_pga_bytes
+
+    short = walk.slice(0, 100)
+    seen = []
+    encoded = encode_motion(short, max_error_cm=1.0, on_trial=lambda trial, planned: seen.append(trial))
+    assert encoded.representation == "bounded" and seen and all(t["representation"] == "bounded" for t in seen)
+    assert smallest_pga_bytes(short) >= len(encoded.data)
