@@ -271,27 +271,32 @@ def edit_targets(motion: Motion, edit: MotionEdit, positions: np.ndarray):
     return tuple(points), np.stack(targets, axis=1), np.stack(weights, axis=1), root
 
 
-def _chain_solve(kinematics, root, rotations, targets, translations, *, chain: tuple, points: tuple, scale: float):
-    """Per frame, turns ``(C, 3)`` (rotation vectors) of the ``chain`` joints that put ``points``
-    on ``targets`` ``(P, 3)``: Levenberg-Marquardt, vmapped over the frames (jitted with
-    :func:`_chain_program`)."""
+def _chain_solve(kinematics, root, rotations, targets, translations, chain, points, scale):
+    """Per frame, turns ``(C, 3)`` (rotation vectors) of the ``chain`` joints ``(C,)`` that put
+    ``points`` ``(P,)`` on ``targets`` ``(P, 3)``: Levenberg-Marquardt, vmapped over the frames.
+    The indices and ``scale`` (the skeleton height) are data, so one program serves every edit of
+    a skeleton with as many (padded) chain joints and points (see :func:`_padded`)."""
     import jax
     import optimistix as optx
 
     from . import quaternions as quat
 
-    chain_index, point_index = np.asarray(chain), np.asarray(points)
-
     def residual(turns, frame):
         root_p, local, target, tr = frame
-        turned = local.at[chain_index].set(quat.multiply(local[chain_index], quat.exp(turns)))
-        reached = kinematics.positions(root_p, turned, tr)[point_index]
-        return jnp.concatenate([((reached - target) / scale).reshape(-1), TURN_WEIGHT * turns.reshape(-1)])
+        # a padded chain names its last joint again: every copy takes the first copy's turn (so the
+        # scatter writes one value), and the other copies' variables are unused
+        first = jnp.argmax(chain[:, None] == chain[None, :], axis=1)
+        used = turns[first]
+        turned = local.at[chain].set(quat.multiply(local[chain], quat.exp(used)))
+        reached = kinematics.positions(root_p, turned, tr)[points]
+        own = (first == jnp.arange(chain.shape[0]))[:, None]
+        return jnp.concatenate([((reached - target) / scale).reshape(-1),
+                                TURN_WEIGHT * jnp.where(own, turns, 0.0).reshape(-1)])
 
     solver = optx.LevenbergMarquardt(rtol=1e-8, atol=1e-8)
 
     def one(root_p, local, target, tr):
-        start = jnp.zeros((len(chain), 3), root_p.dtype)
+        start = jnp.zeros((chain.shape[0], 3), root_p.dtype)
         return optx.least_squares(residual, solver, start, args=(root_p, local, target, tr), max_steps=64,
                                   throw=False).value
 
@@ -303,12 +308,19 @@ _CHAIN_PROGRAMS: dict = {}
 
 
 def _chain_program():
-    """:func:`_chain_solve` jitted once per process (its programs per chain, points and frame bucket)."""
+    """:func:`_chain_solve` jitted once per process."""
     import jax
 
     if "solve" not in _CHAIN_PROGRAMS:
-        _CHAIN_PROGRAMS["solve"] = jax.jit(_chain_solve, static_argnames=("chain", "points", "scale"))
+        _CHAIN_PROGRAMS["solve"] = jax.jit(_chain_solve)
     return _CHAIN_PROGRAMS["solve"]
+
+
+def _padded(values, multiple: int) -> np.ndarray:
+    """``values`` repeated at the end to a multiple of ``multiple`` (at least one)."""
+    values = np.asarray(values, np.int64)
+    size = max(multiple, -(-len(values) // multiple) * multiple)
+    return np.concatenate([values, np.repeat(values[-1:], size - len(values))])
 
 
 def edit_motion(motion: Motion, edit: MotionEdit) -> Motion:
@@ -328,14 +340,18 @@ def edit_motion(motion: Motion, edit: MotionEdit) -> Motion:
         chains = [chain_of(motion.skeleton, p) for p in points]
         chain = tuple(dict.fromkeys(j for c in chains for j in c))  # a joint in two chains is turned once
         translations = motion.joint_translations
-        # the frames padded to a power of two (by repeating the last): one program per bucket, not per count
-        padded = np.concatenate([frames, np.repeat(frames[-1:], (1 << max(6, (len(frames) - 1).bit_length())) - len(frames))])
+        # frames to a power of two from 256, chain joints to a multiple of 8 (two legs), points of 2,
+        # each padded by repeating its last: one program per skeleton for most edits
+        padded = _padded(frames, 1 << max(8, (len(frames) - 1).bit_length()))
+        chain_padded, point_slots = _padded(chain, 2 * CHAIN_JOINTS), _padded(np.arange(len(points)), 2)
         with jax.enable_x64(True):
             kin = Kinematics.from_skeleton(motion.skeleton, jnp.float64)
             turns = np.asarray(_chain_program()(
-                kin, jnp.asarray(root[padded]), jnp.asarray(rotations[padded]), jnp.asarray(targets[padded]),
+                kin, jnp.asarray(root[padded]), jnp.asarray(rotations[padded]),
+                jnp.asarray(targets[padded][:, point_slots]),
                 None if translations is None else jnp.asarray(translations[padded], jnp.float64),
-                chain=chain, points=points, scale=float(motion.skeleton.height())))[: len(frames)]
+                jnp.asarray(chain_padded), jnp.asarray(np.asarray(points)[point_slots]),
+                jnp.asarray(float(motion.skeleton.height()))))[: len(frames), : len(chain)]
         from . import quaternions as quat
 
         turned = quat.multiply(rotations[frames][:, list(chain)], quat.exp(turns))

@@ -26,8 +26,11 @@ def load_data():
 #: the other notebooks run last, once the tests have filled the cache with what they use.
 FIRST = ["test_research.py", "03_research", "test_bounded.py", "test_batch.py", "test_codec.py", "test_api.py",
          "test_rate.py", "test_cli.py"]
-#: Test files that run on one worker, by group name (they share in-memory executables).
-SHARED_WORKER = {"test_codec.py": "codec", "test_api.py": "codec", "test_rate.py": "codec"}
+#: Test files that run on one worker, by group name (they share in-memory executables). The
+#: research notebook runs after the research tests on their worker: started beside them on the
+#: other worker, it compiled the same gradient program at the same time (108 s cold).
+SHARED_WORKER = {"test_codec.py": "codec", "test_api.py": "codec", "test_rate.py": "codec",
+                 "test_research.py": "research", "03_research": "research"}
 
 
 def pytest_collection_modifyitems(config, items):
@@ -48,7 +51,7 @@ def pytest_collection_modifyitems(config, items):
     if not config.pluginmanager.hasplugin("xdist"):  # its mark is unknown without it
         return
     for item in items:
-        name = item.path.name
-        # each notebook a group of its own: at the end of the run both workers share them
+        name = "03_research" if "03_research" in item.nodeid else item.path.name
+        # each other notebook a group of its own: at the end of the run both workers share them
         group = item.nodeid if name == "test_notebooks.py" else SHARED_WORKER.get(name, name)
         item.add_marker(pytest.mark.xdist_group(group))
