@@ -590,6 +590,9 @@ def _edited_bounded(args, editing, source: Path, out: Path, moves, root_offset, 
         from .api import check_target_values
 
         check_target_values(max_error_cm=args.max_error_cm)
+        if out.suffix.lower() != ".jmoc":
+            raise JaxmocError(f"{out}: --max-error-cm is the bound of a .jmoc written again; a {out.suffix} output "
+                              "is the edited motion itself")
     if out.suffix.lower() != ".jmoc":
         written = save(editing.edit_motion(decode(data, source).motion, edit), out, force=args.force, inputs=(source,))
         print(f"{args.input} -> {', '.join(map(str, written))}: error-bounded, edited by IK on the edited joints' chains")
@@ -947,9 +950,12 @@ def main(argv: list[str] | None = None) -> int:
             code = args.run(args)
         check_interrupted()
         # what was read leniently, one line each, once the verb has run (a refusal stays one line)
+        said = set()  # a file read twice (an ASF for each of its AMCs, a plot's clip) warns once
         for caught in read_leniently:
-            if issubclass(caught.category, MotionFormatWarning):
-                print(f"jaxmoc: warning: {_one_line(str(caught.message))}", file=sys.stderr)
+            line = f"jaxmoc: warning: {_one_line(str(caught.message))}"
+            if issubclass(caught.category, MotionFormatWarning) and line not in said:
+                said.add(line)
+                print(line, file=sys.stderr)
         return code
     except BaseException as e:
         # an interrupt may surface as another exception (an extension module's import fails on it)

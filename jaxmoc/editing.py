@@ -249,21 +249,24 @@ def edit_targets(motion: Motion, edit: MotionEdit, positions: np.ndarray):
     if edit.pin_feet:
         h = s.height()
         for p in _feet(s, moved, edit.up_axis):
-            track = moved[:, p].copy()
-            w_pin = np.zeros(n)
-            contact = contact_frames(track[:, None], edit.up_axis, h, motion.frame_time)[:, 0]
+            if not chain_of(s, p):  # a foot hanging from the root (a prop): nothing to turn
+                continue
+            # contacts on the decoded foot; the pins on its path (moved, where a move sends it)
+            path = targets[points.index(p)] if p in points else moved[:, p]
+            contact = contact_frames(moved[:, p : p + 1], edit.up_axis, h, motion.frame_time)[:, 0]
+            pinned, w_pin = path.copy(), np.zeros(n)
             for start, stop in contact_runs(contact):
                 if stop - start < 2:
                     continue
-                pinned = track[start:stop].mean(axis=0)
-                pinned[edit.up_axis] = track[start:stop, edit.up_axis].min()
                 w = blend_weights(n, (start, stop), 4)
-                track = (1 - w[:, None]) * track + w[:, None] * pinned
+                hold = path[start:stop].mean(axis=0)
+                hold[edit.up_axis] = path[start:stop, edit.up_axis].min()
+                pinned[w > 0] = hold
                 w_pin = np.maximum(w_pin, w)
-            if p in points:  # moved and pinned: the pin holds the moved path
+            track = (1 - w_pin[:, None]) * path + w_pin[:, None] * pinned
+            if p in points:
                 i = points.index(p)
-                targets[i] = (1 - w_pin[:, None]) * targets[i] + w_pin[:, None] * (track + targets[i] - moved[:, p])
-                weights[i] = np.maximum(weights[i], w_pin)
+                targets[i], weights[i] = track, np.maximum(weights[i], w_pin)
             else:
                 points.append(p), targets.append(track), weights.append(w_pin)
     if not points:
@@ -271,11 +274,12 @@ def edit_targets(motion: Motion, edit: MotionEdit, positions: np.ndarray):
     return tuple(points), np.stack(targets, axis=1), np.stack(weights, axis=1), root
 
 
-def _chain_solve(kinematics, root, rotations, targets, translations, chain, points, scale):
+def _chain_solve(kinematics, root, rotations, targets, translations, chain, points, point_weights, scale):
     """Per frame, turns ``(C, 3)`` (rotation vectors) of the ``chain`` joints ``(C,)`` that put
     ``points`` ``(P,)`` on ``targets`` ``(P, 3)``: Levenberg-Marquardt, vmapped over the frames.
-    The indices and ``scale`` (the skeleton height) are data, so one program serves every edit of
-    a skeleton with as many (padded) chain joints and points (see :func:`_padded`)."""
+    The indices, ``point_weights`` ``(P,)`` (0 for a padding slot) and ``scale`` (the skeleton
+    height) are data, so one program serves every edit of a skeleton with as many (padded) chain
+    joints and points (see :func:`_padded`)."""
     import jax
     import optimistix as optx
 
@@ -290,7 +294,7 @@ def _chain_solve(kinematics, root, rotations, targets, translations, chain, poin
         turned = local.at[chain].set(quat.multiply(local[chain], quat.exp(used)))
         reached = kinematics.positions(root_p, turned, tr)[points]
         own = (first == jnp.arange(chain.shape[0]))[:, None]
-        return jnp.concatenate([((reached - target) / scale).reshape(-1),
+        return jnp.concatenate([(point_weights[:, None] * (reached - target) / scale).reshape(-1),
                                 TURN_WEIGHT * jnp.where(own, turns, 0.0).reshape(-1)])
 
     solver = optx.LevenbergMarquardt(rtol=1e-8, atol=1e-8)
@@ -317,8 +321,9 @@ def _chain_program():
 
 
 def _padded(values, multiple: int) -> np.ndarray:
-    """``values`` repeated at the end to a multiple of ``multiple`` (at least one)."""
+    """``values`` (not empty) repeated at the end to a multiple of ``multiple`` (at least one)."""
     values = np.asarray(values, np.int64)
+    assert len(values), "nothing to pad"
     size = max(multiple, -(-len(values) // multiple) * multiple)
     return np.concatenate([values, np.repeat(values[-1:], size - len(values))])
 
@@ -351,6 +356,7 @@ def edit_motion(motion: Motion, edit: MotionEdit) -> Motion:
                 jnp.asarray(targets[padded][:, point_slots]),
                 None if translations is None else jnp.asarray(translations[padded], jnp.float64),
                 jnp.asarray(chain_padded), jnp.asarray(np.asarray(points)[point_slots]),
+                jnp.asarray((np.arange(len(point_slots)) < len(points)).astype(np.float64)),
                 jnp.asarray(float(motion.skeleton.height()))))[: len(frames), : len(chain)]
         from . import quaternions as quat
 

@@ -35,6 +35,7 @@ import numpy as np
 
 from . import metrics
 from .codec import BoundedEncoded, BoundedSettings, CodecSettings, Encoded, decode, encode, encode_bounded
+from .codec.encoder import check_pose_to_model
 from .errors import JaxmocError
 from .kinematics import motion_global_positions, reference_positions
 from .pga import PoseModel
@@ -86,6 +87,7 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
     """
     if target_distortion is None and max_end_joint_error_cm is None and max_error_cm is None:
         raise ValueError("give target_distortion, max_end_joint_error_cm and/or max_error_cm")
+    check_pose_to_model(motion)
     positions = np.asarray(motion_global_positions(motion), np.float64)
     trials: list[dict] = []
     fits: dict = {}

@@ -99,6 +99,14 @@ def test_a_real_exporters_frame_lines_are_read_with_a_warning_and_refused_under_
     assert [str(w.message) for w in caught if issubclass(w.category, MotionFormatWarning)][-1].startswith(f"{path}:")
 
 
+def test_frame_lines_that_never_match_the_hierarchy_are_refused_at_the_first(tmp_path, capsys):
+    """Not a trailer: no line is a complete frame (the hierarchy was edited, say), so the first
+    frame line is named, as under --strict."""
+    head, time, frames = walk_parts()
+    path = write(tmp_path / "mismatch.bvh", head + [f"Frames: {FRAMES}", time] + [f + " 0" for f in frames])
+    assert_refused(run_here(capsys, "info", path), f"{path}:{frames_line(path) + 2}: ", "frame 0 has 97 values")
+
+
 def test_a_short_line_amid_frames_is_damage_not_a_trailer(tmp_path, capsys):
     head, time, frames = walk_parts()
     path = write(tmp_path / "damaged.bvh", head + [f"Frames: {FRAMES}", time] + frames[:30] + ["1 2 3"] + frames[31:])
@@ -106,20 +114,27 @@ def test_a_short_line_amid_frames_is_damage_not_a_trailer(tmp_path, capsys):
 
 
 def test_text_that_is_not_utf8_is_read_as_latin1_with_a_warning(tmp_path, capsys):
-    """An HDM05-style AMC (Vicon software): a Latin-1 byte in its header comment; a BVH joint name
-    in Latin-1."""
+    """An HDM05-style AMC (Vicon software): Windows-1252 bytes in its header comment (curly quotes
+    and an accent: 0x93 is a control character in Latin-1, a quote in Windows' code page); a BVH
+    joint name in Latin-1 after a UTF-8 byte order mark."""
+    comment = b"# written by Vicon BodyBuilder, \x93caf\xe9\x94 edition\n"
+    first = comment.index(b"\x93")
     amc = tmp_path / "hdm_run.amc"
-    amc.write_bytes(b"# written by Vicon BodyBuilder, caf\xe9 edition\n" + RUN_AMC.read_bytes())
+    amc.write_bytes(comment + RUN_AMC.read_bytes())
     r = run_here(capsys, "info", amc, "--skeleton", RUN_ASF)
     assert r.returncode == 0, r.stderr
-    assert warnings_of(r) == [f"jaxmoc: warning: {amc}:1: byte 35 (0xe9) is not UTF-8: the file is read as Latin-1"]
+    assert warnings_of(r) == [f"jaxmoc: warning: {amc}:1: byte {first} (0x93) is not UTF-8: the file is read as "
+                              "Windows-1252"]
     assert jaxmoc.load(RUN_AMC, RUN_ASF).num_frames == jaxmoc.load(amc, RUN_ASF).num_frames
-    assert_refused(run_here(capsys, "info", "--strict", amc, "--skeleton", RUN_ASF), f"{amc}:1: not a text file (byte 35 is not UTF-8) (--strict;")
+    assert_refused(run_here(capsys, "info", "--strict", amc, "--skeleton", RUN_ASF),
+                   f"{amc}:1: not a text file (byte {first} is not UTF-8) (--strict;")
     head, time, frames = walk_parts()
     bvh = tmp_path / "latin1.bvh"
-    bvh.write_bytes(("\n".join(head + [f"Frames: {FRAMES}", time] + frames) + "\n").encode().replace(b"JOINT LHipJoint", b"JOINT LH\xefpJoint"))
-    with pytest.warns(MotionFormatWarning, match="read as Latin-1"):
-        assert "LH\u00efpJoint" in jaxmoc.load(bvh).skeleton.names
+    text = ("\n".join(head + [f"Frames: {FRAMES}", time] + frames) + "\n").encode()
+    bvh.write_bytes(b"\xef\xbb\xbf" + text.replace(b"JOINT LHipJoint", b"JOINT LH\xefpJoint"))
+    with pytest.warns(MotionFormatWarning, match="read as Windows-1252"):
+        skeleton = jaxmoc.load(bvh).skeleton
+    assert "LH\u00efpJoint" in skeleton.names and skeleton.names[0] == "Hips"  # the byte order mark dropped
 
 
 RIGID = """HIERARCHY
@@ -156,9 +171,10 @@ def test_a_rigid_object_compresses_within_its_bound_and_decodes(tmp_path, capsys
     error = np.linalg.norm(reference_positions(original) - reference_positions(decoded), axis=-1).max()
     assert 0.5 < error <= 1.0  # cm: the bound, spent
     # without a bound there is no pose model to fit: one line says what to give
-    assert_refused(run_here(capsys, "compress", prop, tmp_path / "pga.jmoc", "--unit", "cm"),
-                   f"{prop}: ", "'Prop' has no joint below its root", "--max-error-cm")
-    assert not (tmp_path / "pga.jmoc").exists()
+    for asked in ((), ("--representation", "pga", "--target-distortion", 5)):
+        assert_refused(run_here(capsys, "compress", prop, tmp_path / "pga.jmoc", "--unit", "cm", *asked),
+                       f"{prop}: ", "'Prop' has no joint below its root", "--max-error-cm")
+        assert not (tmp_path / "pga.jmoc").exists()
 
 
 def walk_in_metres(tmp_path, height_m: float) -> str:

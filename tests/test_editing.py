@@ -153,9 +153,11 @@ def test_impossible_edits_of_an_error_bounded_file_are_one_line(bounded_walk, tm
     path, _ = bounded_walk
     for args, words in ((["--move", "Nope", "0", "1", "0"], f"{path}: 'Nope' is not a joint or End Site"),
                         (["--move", "Hips", "0", "1", "0"], "no joint above it"),
-                        (["--pin-feet", "--max-error-cm", "0"], "--max-error-cm must be a positive number")):
+                        (["--pin-feet", "--max-error-cm", "0"], "--max-error-cm must be a positive number"),
+                        (["--pin-feet", "--max-error-cm", "2", "--output-as-bvh"], "is the edited motion itself")):
         capsys.readouterr()
-        assert main(["edit", str(path), str(tmp_path / "x.jmoc"), *args]) == 2
+        out = tmp_path / ("x.bvh" if "--output-as-bvh" in args else "x.jmoc")
+        assert main(["edit", str(path), str(out), *[a for a in args if a != "--output-as-bvh"]]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("jaxmoc: error: ") and words in err[0], err
-        assert not (tmp_path / "x.jmoc").exists()
+        assert not out.exists()

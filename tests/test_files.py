@@ -185,7 +185,7 @@ def test_binary_file_is_one_line(tmp_path):
     path = tmp_path / "clip.bvh"
     path.write_bytes(b"HIERARCHY\n\xff\xfe\x00garbage")
     one_line_error(MotionFormatError, path, "not a text file", lambda: jaxmoc.load(path, strict=True))
-    with pytest.warns(MotionFormatWarning, match="byte 10 .* read as Latin-1"):  # read as Latin-1, then its NUL
+    with pytest.warns(MotionFormatWarning, match="byte 10 .* read as Windows-1252"):  # read so, then its NUL
         one_line_error(MotionFormatError, path, "control character U\\+0000", lambda: jaxmoc.load(path))
 
 

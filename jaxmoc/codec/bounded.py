@@ -479,6 +479,9 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
         try:
             coded, error = trial(analytic * scale)
         except InvalidMotionError:  # steps so fine that the codes overflow: the error does not come from them
+            far = float(np.abs(reference).max()) * s.cm_per_unit
+            if far * 2.0**-24 > 0.1 * settings.max_error_cm:  # float32 cannot hold the bound this far out
+                raise _precision_error(settings, reference, s.cm_per_unit) from None
             raise _floor_error(settings, previous) from None
     else:
         raise _precision_error(settings, reference, s.cm_per_unit)

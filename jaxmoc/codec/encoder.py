@@ -28,7 +28,19 @@ from .layout import Layout, default_levels, split_motion
 from .model import model_fields, quantize_model
 from .settings import CodecSettings
 
-__all__ = ["Encoded", "encode"]
+__all__ = ["Encoded", "encode", "check_pose_to_model"]
+
+
+def check_pose_to_model(motion: Motion) -> None:
+    """Refuse PGA/IK for a motion with no joint below its root chain (a rigid object, a prop, a
+    camera): there is no pose to model; an error-bounded file holds it."""
+    if not split_motion(motion).model_joints:
+        name = motion.skeleton.names[0]
+        raise InvalidMotionError(
+            f"{name!r} has no joint below its root chain to model (a rigid object, a prop or a camera): "
+            "PGA/IK needs inner joints; compress it error-bounded: give max_error_cm",
+            cli=f"{name!r} has no joint below its root chain to model (a rigid object, a prop or a camera): "
+                "PGA/IK needs inner joints; compress it error-bounded: give --max-error-cm CM")
 
 
 @dataclasses.dataclass
@@ -74,12 +86,7 @@ def encode(motion: Motion, settings: CodecSettings = CodecSettings(), *, positio
     end_points = s.end_points(settings.end_joints)
     check_limits(motion, len(end_points), settings.geodesics)  # before any work
     split = split_motion(motion)
-    if not split.model_joints:
-        raise InvalidMotionError(
-            f"{s.names[0]!r} has no joint below its root chain to model (a rigid object, a prop or a camera): "
-            "PGA/IK needs inner joints; compress it error-bounded: give max_error_cm",
-            cli=f"{s.names[0]!r} has no joint below its root chain to model (a rigid object, a prop or a camera): "
-                "PGA/IK needs inner joints; compress it error-bounded: give --max-error-cm CM")
+    check_pose_to_model(motion)
     if positions is None:
         from ..kinematics import motion_global_positions
 

@@ -106,7 +106,7 @@ def read_text(path: str | os.PathLike, strict: bool = False) -> str:
     is refused from its size before it is read.
 
     Text that is not UTF-8 (a Latin-1 comment or joint name, as older Windows tools write) is read
-    as Latin-1 with a :class:`~jaxmoc.errors.MotionFormatWarning` naming the first such byte; under
+    as Windows-1252 (or, where that fails, Latin-1) with a :class:`~jaxmoc.errors.MotionFormatWarning` naming the first such byte; under
     ``strict`` it is refused. A binary file still fails: its control bytes are refused by line
     (:func:`text_lines`)."""
     try:
@@ -117,9 +117,13 @@ def read_text(path: str | os.PathLike, strict: bool = False) -> str:
             text = data.decode("utf-8", errors="strict")
         except UnicodeDecodeError as e:
             line = data.count(b"\n", 0, e.start) + 1
-            warn_format(path, line, f"byte {e.start} (0x{data[e.start]:02x}) is not UTF-8: the file is read as Latin-1",
+            body = data[3:] if data.startswith(b"\xef\xbb\xbf") else data
+            try:  # Windows' own code page first: its 0x80-0x9f are letters and quotes, Latin-1's controls
+                text, code = body.decode("cp1252"), "Windows-1252"
+            except UnicodeDecodeError:
+                text, code = body.decode("latin-1"), "Latin-1"
+            warn_format(path, line, f"byte {e.start} (0x{data[e.start]:02x}) is not UTF-8: the file is read as {code}",
                         strict, refusal=f"not a text file (byte {e.start} is not UTF-8)")
-            text = data.decode("latin-1")
     except MotionFormatError:
         raise
     except IsADirectoryError:
@@ -444,7 +448,8 @@ def _without_trailing_lines(rows: list[int], lines: list[str], num_channels: int
     while complete < len(rows) and len(lines[rows[complete]].split()) == num_channels:
         complete += 1
     rest = rows[complete:]
-    if not rest or any(len(lines[r].split()) == num_channels for r in rest):
+    # no complete frame at all (the hierarchy does not match the frames): the frame loop says so
+    if not complete or not rest or any(len(lines[r].split()) == num_channels for r in rest):
         return rows
     first = lines[rest[0]].split()
     warn_format(path, rest[0] + 1, f"{len(rest)} line{'s' if len(rest) > 1 else ''} after the last complete frame "
