@@ -27,8 +27,9 @@ def load_data():
 FIRST = ["test_research.py", "03_research", "test_bounded.py", "test_batch.py", "test_codec.py", "test_api.py",
          "test_rate.py", "test_cli.py"]
 #: Test files that run on one worker, by group name (they share in-memory executables). The
-#: research notebook runs after the research tests on their worker: started beside them on the
-#: other worker, it compiled the same gradient program at the same time (108 s cold).
+#: research notebook runs after the research tests on their worker, so that it finds their
+#: gradient program compiled (it took 108 s cold beside them, and 112 s after them: what it
+#: spends is not that compile, and is not explained yet).
 SHARED_WORKER = {"test_codec.py": "codec", "test_api.py": "codec", "test_rate.py": "codec",
                  "test_research.py": "research", "03_research": "research"}
 
