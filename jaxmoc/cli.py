@@ -545,17 +545,17 @@ def _edit(args) -> int:
 
 
 def _edited(args, editing, source: Path, out: Path, moves, root_offset) -> int:
-    from .codec import read_sections
+    from .codec import read, read_sections
     from .io import atomic_write, read_input_bytes, save
 
-    data = read_input_bytes(source)
-    sections, meta = read_sections(data, source)
+    data = read_input_bytes(source)  # read once: its header picks the path
+    _, meta = read_sections(data, source)
     if meta.get("representation") == "bounded":
         return _edited_bounded(args, editing, source, out, moves, root_offset, data, meta)
     if args.max_error_cm is not None:
         raise JaxmocError(f"{source}: a PGA/IK file is edited through its trajectories and written with its own "
                           "settings; --max-error-cm is for error-bounded files")
-    stored = editing.load(source)
+    stored = read(data, source)
     _require_asf(stored.meta, source, out)
     cm = stored.skeleton.cm_per_unit
     frames = tuple(args.frames) if args.frames else None

@@ -18,6 +18,7 @@ touch decode exactly as before. Every edit is a pure function ``Stored -> Stored
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax.numpy as jnp
 import numpy as np
@@ -308,16 +309,12 @@ def _chain_solve(kinematics, root, rotations, targets, translations, chain, poin
     return jax.vmap(one, in_axes=(0, 0, 0, tr_axis))(root, rotations, targets, translations)
 
 
-_CHAIN_PROGRAMS: dict = {}
-
-
+@functools.cache
 def _chain_program():
-    """:func:`_chain_solve` jitted once per process."""
+    """:func:`_chain_solve` jitted, once per process."""
     import jax
 
-    if "solve" not in _CHAIN_PROGRAMS:
-        _CHAIN_PROGRAMS["solve"] = jax.jit(_chain_solve)
-    return _CHAIN_PROGRAMS["solve"]
+    return jax.jit(_chain_solve)
 
 
 def _padded(values, multiple: int) -> np.ndarray:
@@ -328,16 +325,17 @@ def _padded(values, multiple: int) -> np.ndarray:
     return np.concatenate([values, np.repeat(values[-1:], size - len(values))])
 
 
-def edit_motion(motion: Motion, edit: MotionEdit) -> Motion:
+def edit_motion(motion: Motion, edit: MotionEdit, positions: np.ndarray | None = None) -> Motion:
     """The motion with ``edit`` applied: the root offset rigidly, moved and pinned points by IK on
     the joints of their chains (:func:`chain_of`), on the frames the edit touches. Every other
     joint keeps its rotation, so every point outside the chains' subtrees moves only with the root
-    offset; bone lengths never change. The IK solves in float64 (as the decoder's)."""
+    offset; bone lengths never change. The IK solves in float64 (as the decoder's). ``positions``
+    (``motion``'s float64 global positions, ``(T, M, 3)``) may be passed to save computing them."""
     import jax
 
     from .kinematics import Kinematics, reference_positions
 
-    positions = reference_positions(motion)
+    positions = reference_positions(motion) if positions is None else positions
     points, targets, weights, root = edit_targets(motion, edit, positions)
     rotations = np.array(motion.rotations, np.float64)
     frames = np.nonzero(weights.max(axis=1) > 0)[0] if len(points) else np.zeros(0, np.int64)
@@ -383,10 +381,10 @@ def edit_bounded(data: bytes, edit: MotionEdit, max_error_cm: float | None = Non
                           "(editing.load, then apply or to_jmoc)")
     before = decoded.motion
     bound = float(decoded.meta["bound_cm"]) if max_error_cm is None else float(max_error_cm)
-    edited = edit_motion(before, edit)
+    positions = reference_positions(before)
+    edited = edit_motion(before, edit, positions)
     encoded = encode_bounded(edited, BoundedSettings(bound))
     s, cm = before.skeleton, before.skeleton.cm_per_unit
-    positions = reference_positions(before)
     feet = _feet(s, positions, edit.up_axis)
     contact = contact_frames(positions[:, feet], edit.up_axis, s.height(), before.frame_time)
     after = reference_positions(decode(encoded.data).motion)

@@ -441,15 +441,17 @@ def parse_bvh(text: str, path: str | os.PathLike | None = None, cm_per_unit: flo
 
 def _without_trailing_lines(rows: list[int], lines: list[str], num_channels: int, path) -> list[int]:
     """``rows`` (indices of the non-empty lines after ``Frame Time``) less the lines after the last
-    complete frame line (one with ``num_channels`` values) that are not frames, with a warning:
-    a truncated last frame, or an exporter's trailing notes. A short line followed by complete
-    frames is damage, not a trailer: it is kept, for the frame loop to refuse it by its line."""
-    complete = 0
-    while complete < len(rows) and len(lines[rows[complete]].split()) == num_channels:
-        complete += 1
+    complete frame line (one with ``num_channels`` values), with a warning: a truncated last
+    frame, or an exporter's trailing notes. A short line followed by complete frames is damage,
+    not a trailer: it is kept, for the frame loop to refuse it by its line."""
+    # the trailer: the lines after the last complete one (only they are split here; a short line
+    # before that is refused by the frame loop, naming its line)
+    complete = len(rows)
+    while complete and len(lines[rows[complete - 1]].split()) != num_channels:
+        complete -= 1
     rest = rows[complete:]
     # no complete frame at all (the hierarchy does not match the frames): the frame loop says so
-    if not complete or not rest or any(len(lines[r].split()) == num_channels for r in rest):
+    if not complete or not rest:
         return rows
     first = lines[rest[0]].split()
     warn_format(path, rest[0] + 1, f"{len(rest)} line{'s' if len(rest) > 1 else ''} after the last complete frame "
