@@ -107,6 +107,9 @@ class ClipSet:
         for store, members in by_store.values():
             rows = [b for b, _ in members]
             decoded = store.decode([r for _, r in members], starts[rows], window, positions)
+            if len(rows) == len(clips) and window == length:  # one store, every window: no copy
+                out.update(decoded)
+                continue
             self._put(out, rows, {k: v[:, :length] for k, v in decoded.items()}, len(clips), length)
         for b, n in enumerate(frames):  # a whole clip shorter than the batch repeats its last frame
             if n < length:

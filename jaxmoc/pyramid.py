@@ -5,6 +5,12 @@ After Rahman et al. 2005 (DESIGN.md §3). Level ``l`` of a curve ``x_0 .. x_{N-1
 samples by 4-point Deslauriers-Dubuc interpolation (weights -1/16, 9/16, 9/16, -1/16), done in the
 tangent space at the coarse sample to its left: ``Exp_b(sum_m w_m Log_b(c_m))``. The *detail* is the
 correction, a tangent vector at the prediction (``x - pred`` in R^d, ``log(pred^-1 x)`` on quaternions).
+
+The ``"chordal"`` space (error-bounded files of format version 4) codes unit quaternions with no
+trigonometry: the prediction is the same weighted sum taken in R^4 (each neighbour on the base's
+hemisphere) and projected back to the sphere, and the detail is the Gibbs vector of
+``pred^-1 x`` (:func:`jaxmoc.quaternions.gibbs`). For samples a few degrees apart the two agree to
+second order; the decoder does three times less arithmetic and no transcendental at all.
 Near the ends the prediction drops to quadratic, linear or constant, so any length ``N >= 1`` works
 and a full pyramid reconstructs exactly.
 
@@ -37,7 +43,11 @@ __all__ = ["Pyramid", "analyze", "synthesize", "max_levels", "level_sizes", "dro
            "predict", "log_at", "exp_at", "interleave", "quantize", "odd_frames", "prepare", "quantize_coarsest",
            "span_sizes", "synthesize_span"]
 
-Space = Literal["euclidean", "quaternion"]
+Space = Literal["euclidean", "quaternion", "chordal"]
+
+#: The spaces whose samples are unit quaternions: the tangent-space predictor with rotation-vector
+#: details, and the chordal predictor with Gibbs-vector details (see the module doc).
+ROTATION_SPACES = ("quaternion", "chordal")
 
 
 def max_levels(length: int) -> int:
@@ -87,13 +97,25 @@ def _stencil(coarse: int, odd: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def log_at(space, base, x):
-    """The detail reaching ``x`` from ``base``: ``x - base`` in R^d, ``log(base^-1 x)`` on quaternions."""
-    return x - base if space == "euclidean" else quat.rminus(x, base)
+    """The detail reaching ``x`` from ``base``: ``x - base`` in R^d, ``log(base^-1 x)`` on
+    quaternions, the Gibbs vector of ``base^-1 x`` in the chordal space."""
+    if space == "euclidean":
+        return x - base
+    if space == "chordal":
+        return quat.gibbs(quat.multiply(quat.conjugate(base), x))
+    return quat.rminus(x, base)
 
 
 def exp_at(space, base, v):
-    """``base`` moved by the detail ``v`` (the inverse of :func:`log_at`)."""
-    return base + v if space == "euclidean" else quat.rplus(base, v)
+    """``base`` moved by the detail ``v`` (the inverse of :func:`log_at`, up to the sign of a
+    quaternion)."""
+    if space == "euclidean":
+        return base + v
+    if space == "chordal":
+        xp = quat.array_namespace(base, v)
+        half = xp.stack(quat.half_gibbs_parts(tuple(v[..., i] for i in range(3))), axis=-1)
+        return quat.normalize(quat.multiply(base, half))
+    return quat.rplus(base, v)
 
 
 def predict(space: str, coarse: jax.Array, odd: int) -> jax.Array:
@@ -108,6 +130,11 @@ def _predict_rows(space: str, coarse: jax.Array, idx: np.ndarray, w: np.ndarray,
     tangent space at ``coarse[base_index]``."""
     xp = quat.array_namespace(coarse)
     base = coarse[base_index]
+    if space == "chordal":
+        neighbours = coarse[idx]  # (odd, 4, ..., 4)
+        weights = xp.asarray(w, dtype=coarse.dtype).reshape(w.shape + (1,) * (coarse.ndim - 1))
+        facing = xp.sum(neighbours * base[:, None], axis=-1, keepdims=True) >= 0
+        return quat.normalize(xp.sum(xp.where(facing, weights, -weights) * neighbours, axis=1))
     tangent = log_at(space, base[:, None], coarse[idx])  # (odd, 4, ..., D)
     # one track keeps its own contraction: the same arithmetic, to the bit, as files written before
     spec = "om,omd->od" if tangent.ndim == 3 else "om,om...->o..."
@@ -144,10 +171,10 @@ def quantize(x, step):
 
 def prepare(x, space: str):
     """Samples as :func:`analyze` codes them: quaternions normalised and made sign-continuous."""
-    if space == "quaternion":
+    if space in ROTATION_SPACES:
         return quat.make_continuous(quat.normalize(x), axis=0)
     if space != "euclidean":
-        raise ValueError(f"space must be 'euclidean' or 'quaternion', got {space!r}")
+        raise ValueError(f"space must be 'euclidean', 'quaternion' or 'chordal', got {space!r}")
     return x
 
 
@@ -168,7 +195,7 @@ class Pyramid(eqx.Module):
         details: per level from coarsest to finest, ``(n_odd, d)`` tangent vectors (``d = D`` in R^d,
             3 on quaternions); a dropped level holds zeros.
         length: ``N``, samples of the finest level (static).
-        space: ``"euclidean"`` or ``"quaternion"`` (static).
+        space: ``"euclidean"``, ``"quaternion"`` or ``"chordal"`` (static).
     """
 
     coarse: jax.Array
@@ -194,7 +221,7 @@ def analyze(
     ``(pyramid, codes)``.
 
     Args:
-        x: samples; unit quaternions ``(N, 4)`` when ``space="quaternion"`` (they are normalised and
+        x: samples; unit quaternions ``(N, 4)`` in a rotation space (they are normalised and
             made sign-continuous first; a non-unit input is normalised, a zero one gives NaN).
             With tracks on a middle axis, the steps may be ``(B, 1)`` arrays, one per track.
         levels: number of detail levels, ``0 .. max_levels(N)`` (default: all).
@@ -226,7 +253,7 @@ def analyze(
         odd_true = fine[1::2]
         pred = predict(space, current, odd_true.shape[0])
         if level < drop:
-            d = quat.array_namespace(x).zeros(odd_true.shape[:-1] + (3 if space == "quaternion" else x.shape[-1],),
+            d = quat.array_namespace(x).zeros(odd_true.shape[:-1] + (3 if space in ROTATION_SPACES else x.shape[-1],),
                                               x.dtype)
             codes = None
         else:
@@ -297,15 +324,7 @@ def span_sizes(window: int, levels: int) -> tuple[int, ...]:
     sizes = [2 * ((window + 2) // 2)]
     for _ in range(levels):
         sizes.append(2 * ((sizes[-1] // 2 + 6) // 2))  # the finer span's half, its 3 shifts and 4 neighbours
-    # the levels past the finest UNROLLED_LEVELS all take the largest of their sizes, so that one
-    # scanned step computes them all (XLA compiles it once: 3 bodies, not one per level)
-    if len(sizes) <= UNROLLED_LEVELS:
-        return tuple(sizes)
-    return tuple(sizes[:UNROLLED_LEVELS]) + (sizes[UNROLLED_LEVELS],) * (len(sizes) - UNROLLED_LEVELS)
-
-
-#: Levels (the finest) synthesized by steps of their own; the coarser ones share one scanned step.
-UNROLLED_LEVELS = 2
+    return tuple(sizes)  # coarse enough, every level takes one size (12 from 16 frames up)
 
 
 def _stencil_weights(m: jax.Array, coarse: jax.Array, dtype) -> jax.Array:
@@ -380,7 +399,7 @@ def synthesize_span(coarse: jax.Array, details: tuple[jax.Array, ...], length, s
         start: the window's first frame (int or traced); ``start + window`` may pass ``length``
             (the samples past it are padding, meaningless).
         window: frames returned (static).
-        space: ``"euclidean"`` or ``"quaternion"`` (static).
+        space: ``"euclidean"``, ``"quaternion"`` or ``"chordal"`` (static).
         offsets: optional ``(L + 1,)`` int32 rows where the clip starts in ``coarse`` (entry 0)
             and in each level's details (coarsest first): many clips stored end to end.
 
@@ -414,6 +433,26 @@ def synthesize_rows(coarse: jax.Array, details: tuple[jax.Array, ...], length, s
     else:
         log_at_, exp_at_ = (lambda base, x: x - base), (lambda base, v: base + v)
 
+    def predicted(neighbours, weights):
+        """The odd samples' prediction from coarse neighbours ``m - 1 .. m + 2``: in the tangent
+        space at ``m`` (the base's own tangent is zero: three logs, not four), or, in the chordal
+        space, their weighted sum in R^4 each on the base's hemisphere (left unnormalised: the
+        detail's product is normalised once)."""
+        base = neighbours[1]
+        if space == "chordal":
+            out = weights[1][None] * base
+            for k in (0, 2, 3):
+                facing = jnp.sum(neighbours[k] * base, axis=0, keepdims=True) >= 0
+                out = out + jnp.where(facing, weights[k][None], -weights[k][None]) * neighbours[k]
+            return out
+        return exp_at_(base, sum(weights[k][None] * log_at_(base, neighbours[k]) for k in (0, 2, 3)))
+
+    def corrected(pred, d):
+        """The odd samples: the prediction moved by their details ``d`` (component-major)."""
+        if space == "chordal":
+            return jnp.stack(quat.normalize_parts(quat.product(tuple(pred), quat.half_gibbs_parts(tuple(d)))))
+        return exp_at_(pred, d)
+
     def finer(current, d, first, below, coarse_count):
         """One level finer: ``2 * len(d)`` samples from the span at ``below`` (``current``)."""
         half = d.shape[0]
@@ -426,13 +465,12 @@ def synthesize_rows(coarse: jax.Array, details: tuple[jax.Array, ...], length, s
         base = neighbours[1]
         weights = _stencil_weights(m, coarse_count, coarse.dtype).T  # (4, half)
         weights = weights.reshape(weights.shape + (1,) * (coarse.ndim - 2))
-        # the base's own tangent is zero: three logs, not four
-        tangent = sum(weights[k][None] * log_at_(base, neighbours[k]) for k in (0, 2, 3))
-        pred = exp_at_(base, tangent)
-        odd = exp_at_(pred, jnp.moveaxis(d, -1, 0))
+        odd = corrected(predicted(neighbours, weights), jnp.moveaxis(d, -1, 0))
         return jnp.stack([base, odd], axis=2).reshape((base.shape[0], 2 * half) + base.shape[2:])
 
-    scanned = max(levels - UNROLLED_LEVELS, 0)  # the coarse levels: one shape, one compiled step
+    # the coarse levels whose spans (in and out) have reached their common size: one shape, one
+    # compiled step (XLA compiles one body for them all)
+    scanned = sum(1 for level in range(levels) if sizes[level] == sizes[level + 1] == sizes[-1])
     if scanned:
         order = range(levels - 1, levels - 1 - scanned, -1)  # the levels they make, coarse to fine
 
@@ -482,7 +520,7 @@ def from_codes(
     sizes = level_sizes(length, levels)
     if coarse_step is not None:
         coarse = xp.asarray(coarse, xp.float32) * coarse_step
-        if space == "quaternion":
+        if space in ROTATION_SPACES:
             coarse = quat.exp(jnp.asarray(coarse))
     else:
         coarse = xp.asarray(coarse, xp.float32)

@@ -5,7 +5,10 @@ Conventions (DESIGN.md §2-3):
 * a quaternion is an array ``(..., 4)`` in ``(w, x, y, z)`` order, Hamilton product;
 * a rotation vector is ``(..., 3)``: axis times angle in radians;
 * matrices act on column vectors, ``(..., 3, 3)``;
-* ``exp(v) = (cos(|v|/2), sin(|v|/2) v/|v|)``, ``log`` is its inverse on the hemisphere ``w >= 0``.
+* ``exp(v) = (cos(|v|/2), sin(|v|/2) v/|v|)``, ``log`` is its inverse on the hemisphere ``w >= 0``;
+* a *Gibbs vector* ``g = 2 tan(angle/2) axis`` (:func:`gibbs`, :func:`from_gibbs`) is a rotation
+  vector to second order near the identity, mapped without trigonometry (the Cayley map): the
+  error-bounded files of format version 4 code their details so.
 
 Every function broadcasts over leading axes and is ``jit``/``vmap``/``grad``-able; ``exp`` and ``log``
 use series near 0 and stay finite (with finite gradients) at the identity and at a half turn.
@@ -38,6 +41,8 @@ __all__ = [
     "make_continuous",
     "rplus",
     "rminus",
+    "gibbs",
+    "from_gibbs",
     "slerp",
     "geodesic_distance",
     "EULER_ORDERS",
@@ -188,6 +193,21 @@ def rplus_parts(base: tuple, v: tuple) -> tuple:
     return normalize_parts(product(base, exp_parts(v)))
 
 
+def gibbs_parts(q: tuple) -> tuple:
+    """:func:`gibbs` of a component tuple."""
+    xp = array_namespace(*q)
+    w = q[0]
+    w = xp.where(xp.abs(w) < 1e-6, xp.where(w < 0, -1e-6, 1e-6), w)
+    return (2.0 * q[1] / w, 2.0 * q[2] / w, 2.0 * q[3] / w)
+
+
+def half_gibbs_parts(g: tuple) -> tuple:
+    """``(1, g / 2)``: the quaternion of a Gibbs vector's components, not normalised (a product
+    with it is normalised once, after)."""
+    xp = array_namespace(*g)
+    return (xp.ones_like(g[0]), 0.5 * g[0], 0.5 * g[1], 0.5 * g[2])
+
+
 def _atan2_float32(y: jax.Array, x: jax.Array) -> jax.Array:
     """``atan2(y, x)`` for ``y, x >= 0`` (not both 0) in float32 arithmetic alone (Cephes' atanf
     reduction and polynomial, within 2 ulp): XLA's CPU ``atan2`` is a scalar call, 16 ns an element
@@ -315,6 +335,21 @@ def rminus(q: jax.Array, base: jax.Array) -> jax.Array:
     """``log(base⁻¹ · q)``: the tangent vector ``(..., 3)`` at ``base`` that reaches ``q``, so that
     ``rplus(base, rminus(q, base)) == q`` (up to sign)."""
     return log(multiply(conjugate(base), q))
+
+
+def gibbs(q: jax.Array) -> jax.Array:
+    """The Gibbs vector ``2 u / w`` ``(..., 3)`` of quaternions ``q = (w, u)`` ``(..., 4)``, any norm:
+    ``2 tan(angle / 2)`` times the axis, the same for ``q`` and ``-q``. Finite up to a half turn
+    (``|w|`` is kept above 1e-6, about 4e6 at a half turn)."""
+    xp = array_namespace(q)
+    return xp.stack(gibbs_parts(tuple(q[..., i] for i in range(4))), axis=-1)
+
+
+def from_gibbs(g: jax.Array) -> jax.Array:
+    """The unit quaternion ``normalize(1, g / 2)`` ``(..., 4)`` of Gibbs vectors ``g`` ``(..., 3)``
+    (inverse of :func:`gibbs` on the hemisphere ``w > 0``)."""
+    xp = array_namespace(g)
+    return xp.stack(normalize_parts(half_gibbs_parts(tuple(g[..., i] for i in range(3)))), axis=-1)
 
 
 def slerp(p: jax.Array, q: jax.Array, t: jax.Array) -> jax.Array:

@@ -125,7 +125,7 @@ def test_float32_decode_agrees_with_the_encoders_float64_reconstruction(encoded)
     stored = read_bounded(*read_sections(enc.data))
     coarse = np.asarray(stored.coarse[1], np.float64)
     details = tuple(np.asarray(d, np.float64) for d in stored.details[1])
-    float64 = np.stack(list(_synthesize_numpy(coarse, details, m.num_frames)), axis=1)  # (T, J, 4)
+    float64 = np.stack(list(_synthesize_numpy(coarse, details, m.num_frames, stored.layout.groups[1].space)), axis=1)  # (T, J, 4)
     float32 = whole_clip(stored)["rotations"]  # the decoder's program (every joint of the walk has 3 channels)
     # the same rotations to 1e-5 rad (1e-3 cm on a 1 m lever): the bound survives another machine
     from jaxmoc import quaternions as quat
@@ -134,12 +134,12 @@ def test_float32_decode_agrees_with_the_encoders_float64_reconstruction(encoded)
     assert np.max(quat.geodesic_distance(float64, as64)) < 1e-5
 
 
-def _synthesize_numpy(coarse, details, length):
+def _synthesize_numpy(coarse, details, length, space):
     from jaxmoc import quaternions as quat
     from jaxmoc.pyramid import Pyramid, synthesize
 
     for i in range(coarse.shape[0]):
-        yield synthesize(Pyramid(quat.exp(coarse[i]), tuple(d[i] for d in details), length, "quaternion"))
+        yield synthesize(Pyramid(quat.exp(coarse[i]), tuple(d[i] for d in details), length, space))
 
 
 def test_the_decoder_vmaps_over_clips_and_differentiates_in_the_coefficients(encoded):
@@ -162,17 +162,18 @@ def test_the_decoder_vmaps_over_clips_and_differentiates_in_the_coefficients(enc
 
     def moved(c):
         return jnp.sum(jax.vmap(lambda s: synthesize_span(jaxmoc.quaternions.exp(c), details, n, s, 16,
-                                                          "quaternion"))(starts)[..., 1])
+                                                          stored.layout.groups[1].space))(starts)[..., 1])
 
     g = np.asarray(jax.jit(jax.grad(moved))(coarse))
     assert np.all(np.isfinite(g)) and np.any(g != 0)
 
 
-def test_the_file_is_version_2_and_says_what_it_is(encoded):
+def test_the_file_is_version_4_and_says_what_it_is(encoded):
     _, _, enc = encoded["walk", 1.0]
-    assert container_version(enc.data) == 2
+    assert container_version(enc.data) == 4
     meta = json.loads(unpack(enc.data)[b"META"][0])
     assert meta["representation"] == "bounded" and meta["bound_cm"] == 1.0
+    assert meta["tracks"]["rotation_space"] == "chordal"
     assert "error-bounded" in jaxmoc.codec.describe(enc.data)
     with pytest.raises(JmocFormatError, match="error-bounded"):
         jaxmoc.codec.read(enc.data)  # no trajectories to edit or solve
@@ -181,6 +182,24 @@ def test_the_file_is_version_2_and_says_what_it_is(encoded):
 def _distortion(a, b):
     a, b = a.reshape(len(a), -1), b.reshape(len(b), -1)
     return 100 * np.linalg.norm(a - b) / np.linalg.norm(a - a.mean(axis=0))
+
+
+def test_the_version_2_error_bounded_fixture_decodes_as_before():
+    """An error-bounded file written before format version 4 (tests/data: the walk's first 200
+    frames at 1 cm, rotations in the tangent-space "quaternion" space) decodes to its decode at
+    that time, within what the decoder promises across machines (1e-4 cm), and within its bound;
+    the encoder still writes that version when asked for that space."""
+    data = (ROOT / "tests" / "data" / "v2_walk_200_bounded.jmoc").read_bytes()
+    expected = np.load(ROOT / "tests" / "data" / "v2_walk_200_bounded_decoded.npz")["positions"]
+    assert container_version(data) == 2
+    decoded = decode_bounded(data)
+    cm = decoded.skeleton.cm_per_unit
+    positions = np.asarray(jaxmoc.global_positions(decoded))
+    assert worst_error_cm(positions, expected, cm) <= 1e-4
+    walk = jaxmoc.load(jaxmoc.sample_path("walk")).slice(0, 200)
+    assert worst_error_cm(positions, reference_positions(walk), cm) <= 1.0
+    again = encode_bounded(walk, BoundedSettings(1.0, rotation_space="quaternion")).data
+    assert container_version(again) == 2 and unpack(again)[b"CODE"][0] == unpack(data)[b"CODE"][0]  # the same codes
 
 
 def test_the_version_1_fixture_decodes_as_before():
@@ -211,11 +230,11 @@ def corrupt_cases(data):
     sections = unpack(data)
     meta = json.loads(sections[b"META"][0])
 
-    def forged(change):
+    def forged(change, version=container_version(data)):
         m = json.loads(json.dumps(meta))
         change(m)
         return pack([(b"META", json.dumps(m).encode()), (b"SKEL", sections[b"SKEL"][0]), (b"CODE", sections[b"CODE"][0])],
-                    version=2)
+                    version=version)
 
     flipped = bytearray(data)
     flipped[len(data) // 2] ^= 0x10
@@ -235,6 +254,9 @@ def corrupt_cases(data):
                                                          "malformed|animated|fewer"),
         "a step that makes coefficients out of range": (forged(lambda m: m["tracks"]["steps"].update(root=1e300)),
                                                         "out of range"),
+        "an unknown rotation space": (forged(lambda m: m["tracks"].update(rotation_space="euler")),
+                                       "unknown rotation space"),
+        "a version-2 header naming a rotation space": (forged(lambda m: None, version=2), "version-2 header names a rotation"),
         "v1 header naming a representation": (pack([(b"META", json.dumps(meta).encode()), (b"SKEL", sections[b"SKEL"][0]),
                                                      (b"CODE", sections[b"CODE"][0])], version=1), "version-1"),
     }
@@ -243,11 +265,11 @@ def corrupt_cases(data):
 CORRUPT = ["truncated", "bit flip", "more frames than codes", "unknown representation", "a step missing", "a zero step",
            "no steps", "animated joint out of range", "frames overflowing an integer",
            "an animated index that is not a whole number", "a step that makes coefficients out of range",
-           "v1 header naming a representation"]
+           "an unknown rotation space", "a version-2 header naming a rotation space", "v1 header naming a representation"]
 
 
 @pytest.mark.parametrize("case", CORRUPT)
-def test_corrupt_version_2_files_are_refused_in_one_line(encoded, case):
+def test_corrupt_error_bounded_files_are_refused_in_one_line(encoded, case):
     _, _, enc = encoded["walk", 5.0]
     data, message = corrupt_cases(enc.data)[case]
     with pytest.raises(JmocFormatError, match=message) as info:

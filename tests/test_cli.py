@@ -114,7 +114,7 @@ def test_an_error_bounded_file_from_the_command_line(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "error-bounded" in r.stdout and "within 2 cm" in r.stdout
     info = run("info", out)
-    assert info.returncode == 0 and "format version 2" in info.stdout and "within 2 cm" in info.stdout
+    assert info.returncode == 0 and "format version 4" in info.stdout and "within 2 cm" in info.stdout
     r = run("decompress", out, tmp_path / "walk.bvh")
     assert r.returncode == 0, r.stderr
     from jaxmoc.kinematics import reference_positions

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 import jaxmoc
 from jaxmoc import quaternions as quat
 from jaxmoc.errors import InvalidMotionError
-from jaxmoc.pyramid import analyze, drop_finest, from_codes, level_sizes, max_levels, synthesize
+from jaxmoc.pyramid import ROTATION_SPACES, analyze, drop_finest, from_codes, level_sizes, max_levels, synthesize
 
 RNG = np.random.default_rng(3)
 JIT_LENGTHS = [1, 2, 3, 5, 65, 300]  # the edges, odd and even, a long one (every length 1..300: the NumPy test)
@@ -28,7 +28,8 @@ def test_perfect_reconstruction_every_length_numpy():
         x = RNG.normal(size=(n, 3)) * 10
         np.testing.assert_allclose(synthesize(analyze(x)[0]), x, atol=1e-9, err_msg=str(n))
         q = random_quaternion_walk(n, xp=np)
-        assert np.max(quat.geodesic_distance(synthesize(analyze(q, space="quaternion")[0]), q)) < 1e-9, n
+        for space in ROTATION_SPACES:
+            assert np.max(quat.geodesic_distance(synthesize(analyze(q, space=space)[0]), q)) < 1e-9, (n, space)
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +40,7 @@ def jitted():
 
     @jax.jit
     def round_trip_q(q):
-        return synthesize(analyze(q, space="quaternion")[0])
+        return [synthesize(analyze(q, space=space)[0]) for space in ROTATION_SPACES]
 
     return round_trip, round_trip_q
 
@@ -50,7 +51,8 @@ def test_perfect_reconstruction_jitted_float32(n, jitted):
     x = jnp.asarray(RNG.normal(size=(n, 3)) * 10, jnp.float32)
     assert float(jnp.max(jnp.abs(round_trip(x) - x))) < 1e-5
     q = random_quaternion_walk(n)
-    assert float(jnp.max(quat.geodesic_distance(round_trip_q(q), q))) < 1e-5
+    for back in round_trip_q(q):
+        assert float(jnp.max(quat.geodesic_distance(back, q))) < 1e-5
 
 
 def test_every_level_count_reconstructs():
@@ -75,10 +77,13 @@ def test_constant_speed_rotation_has_zero_details_away_from_the_ends():
     axis = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
     start = quat.exp(np.array([0.3, 0.1, -0.2]))
     q = quat.multiply(start, quat.exp(np.linspace(0, 9, 200)[:, None] * axis))
-    p, _ = analyze(q, 5, "quaternion")
-    for d in p.details:
-        if d.shape[0] > 4:
-            assert float(np.max(np.abs(d[1:-2]))) < 1e-9
+    # chordally too: the symmetric stencil's sum of samples of one great circle, projected back,
+    # is the circle's midpoint
+    for space in ROTATION_SPACES:
+        p, _ = analyze(q, 5, space)
+        for d in p.details:
+            if d.shape[0] > 4:
+                assert float(np.max(np.abs(d[1:-2]))) < 1e-9, space
 
 
 def test_dropping_more_levels_never_helps_a_smooth_curve():
@@ -107,6 +112,11 @@ def test_quantized_pyramid_error_is_bounded_by_the_step_and_codes_rebuild_it():
     assert dq[-1] is None and all(c is not None for c in dq[:-1])
     rebuilt_q = jax.jit(lambda c, d: synthesize(from_codes(c, d, 333, "quaternion", 1e-3, 1e-3)))(cq, dq)
     assert float(jnp.max(quat.geodesic_distance(rebuilt_q, synthesize(pq)))) < 1e-5
+    # in the chordal space too, and the error is bounded by the steps (closed loop)
+    pc, (cc, dc) = analyze(q, 6, "chordal", coarse_step=1e-3, detail_step=1e-3)
+    rebuilt_c = jax.jit(lambda c, d: synthesize(from_codes(c, d, 333, "chordal", 1e-3, 1e-3)))(cc, dc)
+    assert float(jnp.max(quat.geodesic_distance(rebuilt_c, synthesize(pc)))) < 1e-5
+    assert float(np.max(quat.geodesic_distance(synthesize(pc), q))) <= 1e-3 * np.sqrt(3) / 2 + 1e-9
 
 
 def test_vmap_over_tracks_and_gradient():
@@ -197,11 +207,12 @@ def test_lossless_pyramid_is_exact_for_any_unit_quaternion_track(nl, kind, seed)
         q /= np.linalg.norm(q, axis=1, keepdims=True)
     else:  # a smooth-ish walk, with sign flips everywhere
         q = quat.exp(np.cumsum(rng.normal(size=(n, 3)) * 0.3, 0)) * rng.choice([-1.0, 1.0], (n, 1))
-    p, codes = analyze(q, levels, "quaternion", drop=0)
-    assert codes is None and p.levels == levels and p.coarse.shape == (level_sizes(n, levels)[-1], 4)
-    y = synthesize(p)
-    assert isinstance(y, np.ndarray) and y.dtype == np.float64
-    assert float(np.max(quat.geodesic_distance(y, q))) < 1e-9
+    for space in ROTATION_SPACES:
+        p, codes = analyze(q, levels, space, drop=0)
+        assert codes is None and p.levels == levels and p.coarse.shape == (level_sizes(n, levels)[-1], 4)
+        y = synthesize(p)
+        assert isinstance(y, np.ndarray) and y.dtype == np.float64
+        assert float(np.max(quat.geodesic_distance(y, q))) < 1e-9, space
 
 
 @PROPERTY
@@ -226,7 +237,7 @@ def test_a_window_is_the_whole_tracks_samples_exactly(n, data):
     levels = data.draw(st.integers(0, max_levels(n)))
     start = data.draw(st.integers(0, n - 1))
     stop = data.draw(st.integers(start + 1, n))
-    space = data.draw(st.sampled_from(["euclidean", "quaternion"]))
+    space = data.draw(st.sampled_from(["euclidean", *ROTATION_SPACES]))
     rng = np.random.default_rng(n * 1000 + start)
     x = rng.normal(size=(n, 3)) if space == "euclidean" else quat.normalize(rng.normal(size=(n, 4)))
     pyramid, _ = analyze(x, levels, space, coarse_step=0.01, detail_step=0.01)

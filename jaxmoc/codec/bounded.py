@@ -42,7 +42,7 @@ from .. import quaternions as quat
 from ..bitstream import decode_varints, encode_varints, pack
 from ..errors import InvalidMotionError, InvalidSettingsError, JmocFormatError
 from ..kinematics import Kinematics, reference_positions
-from ..pyramid import (analyze, exp_at, interleave, level_sizes, log_at, max_levels, odd_frames, predict, prepare,
+from ..pyramid import (ROTATION_SPACES, analyze, exp_at, interleave, level_sizes, log_at, max_levels, odd_frames, predict, prepare,
                        quantize, quantize_coarsest, synthesize)
 from ..skeleton import Motion, Skeleton
 from .budget import FrameErrors
@@ -82,6 +82,9 @@ class BoundedSettings:
             (from the middle one, while the file shrinks) and keeps the smallest file (a coarser
             level's rounding moves the predictions of every finer one, which can cost more than it
             saves: rounding every level never won on our clips).
+        rotation_space: how rotation tracks are predicted and their details coded (see
+            :mod:`jaxmoc.pyramid`): ``"chordal"`` (format version 4; the decoder needs no
+            trigonometry) or ``"quaternion"`` (the tangent-space predictor of format version 2).
     """
 
     max_error_cm: float
@@ -92,6 +95,7 @@ class BoundedSettings:
     track_factors: tuple[float, ...] = (2.0, 1.41, 1.19)
     rounding_passes: tuple[float, ...] = (0.8, 0.9, 1.0, 1.0)
     rounding_depths: tuple[int, ...] = (2, 3, 4)
+    rotation_space: str = "chordal"
 
     def __post_init__(self):
         if not (isinstance(self.max_error_cm, (int, float)) and math.isfinite(self.max_error_cm)
@@ -114,6 +118,9 @@ class BoundedSettings:
                                              for d in self.rounding_depths)):
             raise InvalidSettingsError(f"rounding_depths must be whole numbers >= 0, at least one, got "
                                        f"{self.rounding_depths!r}")
+        if self.rotation_space not in ROTATION_SPACES:
+            raise InvalidSettingsError(f"rotation_space must be one of {', '.join(ROTATION_SPACES)}, got "
+                                       f"{self.rotation_space!r}")
 
 
 def lever_arms(skeleton: Skeleton, translations: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -197,12 +204,14 @@ class _Tracks:
     """Every track of a motion in file order (the root position, each joint's rotation, animated
     translations), coded one at a time so that one track's step can change without the others."""
 
-    def __init__(self, motion: Motion, skeleton: Skeleton, animated: tuple[int, ...], levels: int):
+    def __init__(self, motion: Motion, skeleton: Skeleton, animated: tuple[int, ...], levels: int,
+                 rotation_space: str):
         self.samples = [(np.asarray(motion.root_positions, np.float64), "euclidean")]
-        self.samples += [(np.asarray(motion.rotations[:, j], np.float64), "quaternion")
+        self.samples += [(np.asarray(motion.rotations[:, j], np.float64), rotation_space)
                          for j in range(motion.skeleton.num_joints)]
         self.samples += [(np.asarray(motion.joint_translations[:, a], np.float64), "euclidean") for a in animated]
         self.joints, self.animated, self.levels = motion.skeleton.num_joints, animated, levels
+        self.rotation_space = rotation_space
         self.project = _joint_projection(skeleton)
 
     def _reconstruction(self, i: int, samples: np.ndarray) -> np.ndarray:
@@ -270,7 +279,7 @@ class _Tracks:
     def _groups(self) -> list[tuple[int, int, str]]:
         """``(first track, tracks, space)`` of the root, rotation and translation groups present."""
         j, a = self.joints, len(self.animated)
-        return [g for g in ((0, 1, "euclidean"), (1, j, "quaternion"), (1 + j, a, "euclidean")) if g[1]]
+        return [g for g in ((0, 1, "euclidean"), (1, j, self.rotation_space), (1 + j, a, "euclidean")) if g[1]]
 
     def _round_toward_zero(self, frames, groups, preds, codes, steps, values, passes, bound, reference, skeleton,
                            offsets):
@@ -451,7 +460,7 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
     position_step, rotation_steps = analytic_steps(skeleton, bound / s.cm_per_unit, settings.position_share,
                                                    split.animated, translations)
     analytic = np.concatenate([[position_step], rotation_steps, [position_step] * len(split.animated)])
-    tracks = _Tracks(motion, skeleton, split.animated, levels)
+    tracks = _Tracks(motion, skeleton, split.animated, levels, settings.rotation_space)
     kinematics = Kinematics.from_skeleton(skeleton, np.float64)
     trials = []
 
@@ -517,7 +526,8 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
                                   offsets)
 
     def pack(steps, codes, error):
-        return _pack(motion, skeleton, split.animated, levels, steps, codes, settings.max_error_cm, error)
+        return _pack(motion, skeleton, split.animated, levels, steps, codes, settings.max_error_cm, error,
+                     settings.rotation_space)
 
     target = max(bound - 2.0 * DECODE_TOLERANCE_CM, 0.5 * bound)
     depths = sorted({min(d, levels) for d in settings.rounding_depths} if settings.rounding_passes else {0})
@@ -588,11 +598,12 @@ def _precision_error(settings: BoundedSettings, reference: np.ndarray, cm_per_un
 
 
 def _pack(motion: Motion, skeleton: Skeleton, animated, levels: int, steps: np.ndarray, codes, bound_cm: float,
-          measured_cm: float) -> bytes:
-    """The file: per-track steps (root, each joint's rotation, each animated translation) in the header."""
+          measured_cm: float, rotation_space: str) -> bytes:
+    """The file: per-track steps (root, each joint's rotation, each animated translation) in the
+    header; format version 4 where the rotations are chordal, else 2 (as written before it)."""
     j = skeleton.num_joints
     stored = stored_steps(steps)
-    layout = Layout.bounded(motion.num_frames, levels, skeleton.num_joints, len(animated))
+    layout = Layout.bounded(motion.num_frames, levels, skeleton.num_joints, len(animated), rotation_space)
     flat = layout.flatten(np.zeros(0, np.int64), np.zeros(0, np.int64), codes)
     meta = {
         "representation": REPRESENTATION,
@@ -607,9 +618,11 @@ def _pack(motion: Motion, skeleton: Skeleton, animated, levels: int, steps: np.n
                              "translations": [float(x) for x in stored[1 + j :]]},
                    "animated": list(animated), "translations": motion.joint_translations is not None},
     }
+    if rotation_space != "quaternion":
+        meta["tracks"]["rotation_space"] = rotation_space
     sections = [(b"META", json.dumps(meta, separators=(",", ":")).encode()),
                 (b"SKEL", skeleton_text(skeleton).encode()), (b"CODE", encode_varints(flat))]
-    return check_packed_ratio(pack(sections, version=2), motion.num_frames, j)
+    return check_packed_ratio(pack(sections, version=2 if rotation_space == "quaternion" else 4), motion.num_frames, j)
 
 
 @dataclasses.dataclass
@@ -643,6 +656,7 @@ def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
         rotation_steps = np.asarray(tracks["steps"]["rotations"], np.float64)
         translation_steps = np.asarray(tracks["steps"]["translations"], np.float64)
         with_translations = tracks["translations"]
+        rotation_space = tracks.get("rotation_space", "quaternion")
         frame_time = float(meta["frame_time"])
         bound, measured = meta["bound_cm"], meta["encoder_max_error_cm"]
     except (ValueError, KeyError, TypeError, OverflowError, AttributeError) as e:
@@ -651,6 +665,7 @@ def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
     require(type(levels) is int and 0 <= levels <= min(LIMITS["levels"], max_levels(frames)), path, meta_offset,
             "bad pyramid levels")
     require(type(with_translations) is bool, path, meta_offset, "bad 'translations' flag")
+    require(rotation_space in ROTATION_SPACES, path, meta_offset, f"unknown rotation space {rotation_space!r}")
     require(all(type(x) in (int, float) and math.isfinite(x) for x in (bound, measured)) and bound > 0
             and 0 <= measured <= bound * (1 + 1e-5), path, meta_offset,  # measured is written to 6 digits
             f"bad error bound {bound!r} (measured {measured!r})")
@@ -664,7 +679,7 @@ def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
             f"step counts ({rotation_steps.size} rotations, {translation_steps.size} translations) do not match "
             f"the {j} joints and {len(animated)} animated ones")
     require(np.all(np.isfinite(every)) and np.all(every > 0), path, meta_offset, "bad quantization steps")
-    layout = Layout.bounded(frames, levels, j, len(animated))
+    layout = Layout.bounded(frames, levels, j, len(animated), rotation_space)
     code_raw, code_offset = sections[b"CODE"]
     expected = layout.count()
     require(expected <= len(code_raw), path, code_offset,

@@ -118,6 +118,8 @@ def read_meta(sections: dict, path, version: int = 1, file_bytes: int | None = N
             f"bad unit: {cm!r} cm per file unit is not within {low:g} to {high:g}")
     require(meta.get("format") in ("bvh", "asf"), path, offset, "unknown skeleton format")
     meta["frame_time"], meta["cm_per_unit"] = float(ft), float(cm)
+    if representation == "bounded" and isinstance(tracks := meta.get("tracks"), dict) and "rotation_space" in tracks:
+        require(version >= 4, path, offset, f"a version-{version} header names a rotation space")
     if representation == "pga":
         if isinstance(model := meta.get("model"), dict) and model.get("shared"):
             _merge_model_section(meta, sections, path, offset, version)

@@ -67,7 +67,8 @@ class TrackGroup:
         name: ``"root"`` (root position), ``"chain"`` (root-chain rotations), ``"translations"``
             (animated inner translations), ``"ends"`` (end-point global positions) or
             ``"rotations"`` (every joint's rotation, error-bounded files).
-        space: ``"euclidean"`` (samples in R^3) or ``"quaternion"`` (coded as rotation vectors).
+        space: ``"euclidean"`` (samples in R^3), or a rotation space (see :mod:`jaxmoc.pyramid`):
+            ``"quaternion"`` (details as rotation vectors) or ``"chordal"`` (as Gibbs vectors).
         step: the key of its quantization step in the header's ``steps`` (one number for the
             group, or a list with one per track).
         count: tracks in the group.
@@ -114,10 +115,12 @@ class Layout:
         return cls(frames, levels, drop, model_joints, geodesics, active, tuple(groups))
 
     @classmethod
-    def bounded(cls, frames: int, levels: int, joints: int, animated: int) -> "Layout":
+    def bounded(cls, frames: int, levels: int, joints: int, animated: int,
+                rotation_space: str = "quaternion") -> "Layout":
         """The layout of an error-bounded file (no pose model): the root position, every joint's
-        rotation, animated translations; no level dropped."""
-        groups = [TrackGroup("root", "euclidean", "root", 1), TrackGroup("rotations", "quaternion", "rotations", joints)]
+        rotation (in ``rotation_space``: ``"chordal"`` from format version 4), animated
+        translations; no level dropped."""
+        groups = [TrackGroup("root", "euclidean", "root", 1), TrackGroup("rotations", rotation_space, "rotations", joints)]
         if animated:
             groups.append(TrackGroup("translations", "euclidean", "root", animated))
         return cls(frames, levels, 0, 0, 0, 0, tuple(groups))

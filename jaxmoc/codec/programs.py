@@ -25,7 +25,7 @@ import numpy as np
 
 from .. import quaternions as quat
 from ..kinematics import Kinematics
-from ..pyramid import span_rows, synthesize_rows
+from ..pyramid import ROTATION_SPACES, span_rows, synthesize_rows
 from ..skeleton import Skeleton
 
 __all__ = ["MIN_BUCKET", "length_bucket", "Structure", "TrackStore", "decode_windows", "decode_rows",
@@ -84,16 +84,18 @@ class Structure:
     parents: tuple[int, ...]
     end_site_parents: tuple[int, ...]
     patterns: tuple  # see _projection
+    rotation_space: str = "quaternion"
 
     @classmethod
-    def of(cls, skeleton: Skeleton, levels: int, animated, has_translations: bool) -> "Structure":
+    def of(cls, skeleton: Skeleton, levels: int, animated, has_translations: bool,
+           rotation_space: str = "quaternion") -> "Structure":
         return cls(int(levels), skeleton.num_joints, tuple(int(a) for a in animated), bool(has_translations),
                    tuple(int(p) for p in skeleton.parents), tuple(int(p) for p in skeleton.end_site_parents),
-                   _projection(skeleton)[0])
+                   _projection(skeleton)[0], rotation_space)
 
     @property
     def spaces(self) -> tuple[str, ...]:
-        return ("euclidean", "quaternion") + (("euclidean",) if self.animated else ())
+        return ("euclidean", self.rotation_space) + (("euclidean",) if self.animated else ())
 
     def kinematics(self, offsets, end_sites) -> Kinematics:
         """FK of this structure with one clip's ``offsets`` ``(J, 3)`` and ``end_sites`` ``(S, 3)``."""
@@ -141,17 +143,18 @@ class TrackStore:
         starts = np.concatenate([[0], np.cumsum(slots)[:-1]]).astype(np.int64)
         rows = np.stack([starts // unit] + [starts // 2 ** (levels - i) for i in range(levels)], axis=1) \
             if clips else np.zeros((0, levels + 1), np.int64)
+        reduced = [_reduced(clip, levels) for clip in clips]
         coarse, details = [], []
         for g in range(len(structure.spaces)):
             tracks = clips[0].coarse[g].shape[0]
             # samples first, tracks second: a window's gather reads whole rows of every track
             c = np.zeros((capacity // unit, tracks, 3), np.float32)
             d = [np.zeros((capacity // 2 ** (levels - i), tracks, 3), np.float32) for i in range(levels)]
-            for clip, row in zip(clips, rows):
-                values = np.swapaxes(np.asarray(clip.coarse[g], np.float32), 0, 1)
+            for (clip_coarse, clip_details), row in zip(reduced, rows):
+                values = np.swapaxes(clip_coarse[g], 0, 1)
                 c[row[0] : row[0] + len(values)] = values
                 for i in range(levels):
-                    values = np.swapaxes(np.asarray(clip.details[g][i], np.float32), 0, 1)
+                    values = np.swapaxes(np.asarray(clip_details[g][i], np.float32), 0, 1)
                     d[i][row[1 + i] : row[1 + i] + len(values)] = values
             coarse.append(c)
             details.append(tuple(d))
@@ -177,8 +180,37 @@ class TrackStore:
         return run(self, clips, starts, window, positions)
 
 
+#: The most pyramid levels a decoding program synthesizes. A clip with more has its coarser levels
+#: synthesized once, on the host in float64, when its store is made: its store then holds the
+#: samples of this level as its coarsest (rotation vectors for rotations), so that clips of every
+#: length above 64 frames share one program and a window computes no level it cannot see.
+PROGRAM_LEVELS = 4
+
+
 def _structure(clip) -> Structure:
-    return Structure.of(clip.skeleton, clip.layout.levels, clip.animated, clip.has_translations)
+    return Structure.of(clip.skeleton, min(clip.layout.levels, PROGRAM_LEVELS), clip.animated, clip.has_translations,
+                        clip.layout.groups[1].space)
+
+
+def _reduced(clip, levels: int) -> tuple[list, tuple]:
+    """``(coarse, details)`` of a clip with its pyramid cut to ``levels``: per group, the coarsest
+    samples ``(B, n, 3)`` float32 of level ``levels`` (synthesized in float64 from the stored
+    coarser levels where the clip has more) and its finest ``levels`` detail levels."""
+    from ..pyramid import Pyramid, level_sizes, synthesize
+
+    drop = clip.layout.levels - levels
+    if drop <= 0:
+        return [np.asarray(c, np.float32) for c in clip.coarse], clip.details
+    count = level_sizes(clip.layout.frames, clip.layout.levels)[levels]
+    coarse = []
+    for c, d, group in zip(clip.coarse, clip.details, clip.layout.groups):
+        rotations = group.space in ROTATION_SPACES
+        samples = np.swapaxes(np.asarray(c, np.float64), 0, 1)  # (n_L, B, 3)
+        top = Pyramid(quat.exp(samples) if rotations else samples,
+                      tuple(np.swapaxes(np.asarray(x, np.float64), 0, 1) for x in d[:drop]), count, group.space)
+        values = synthesize(top)
+        coarse.append(np.swapaxes(np.asarray(quat.log(values) if rotations else values, np.float32), 0, 1))
+    return coarse, tuple(d[drop:] for d in clip.details)
 
 
 def _project(structure: Structure, rotations, frames):
@@ -214,7 +246,7 @@ def decode_rows(gathered: dict, lengths, starts, *, structure: Structure, window
     spaces = structure.spaces
 
     def one(c, d, frames, offsets, end_sites, length, start):
-        tracks = [synthesize_rows(quat.exp(x) if space == "quaternion" else x, tuple(y), length, start, window, space)
+        tracks = [synthesize_rows(quat.exp(x) if space in ROTATION_SPACES else x, tuple(y), length, start, window, space)
                   for x, y, space in zip(c, d, spaces)]  # (T, tracks, D)
         root = tracks[0][:, 0]
         rotations = _project(structure, tracks[1], frames)
@@ -302,16 +334,30 @@ def run(store: TrackStore, clips, starts, window: int, positions: bool = False, 
     starts = np.asarray(starts, np.int32).reshape(-1)
     count = len(clips)
     batch = (1 if count == 1 else WINDOW_BATCH) if batch is None else batch
-    parts = []
+    out: dict = {}
     for at in range(0, count, batch):
         c, s = clips[at : at + batch], starts[at : at + batch]
         c, s = np.pad(c, (0, batch - len(c))), np.pad(s, (0, batch - len(s)))
         gathered = gather_rows(store.arrays, store.rows, store.lengths, c, s, window, store.structure.levels)
         lengths = store.lengths[c]
-        signature = jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), (gathered, lengths, s))
-        fn = program(store.structure, signature, window, positions)
-        parts.append({k: np.asarray(v) for k, v in fn(gathered, lengths, s).items()})
-    return {name: np.concatenate([p[name] for p in parts])[:count] for name in parts[0]}
+        key = (store.structure, window, positions, batch)
+        if (fn := _called.get(key)) is None:
+            signature = jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), (gathered, lengths, s))
+            fn = _called[key] = program(store.structure, signature, window, positions)
+        part = fn(gathered, lengths, s)
+        if count <= batch:  # one call: one copy (writable NumPy arrays, as a user expects)
+            return {name: np.array(value[:count]) for name, value in part.items()}
+        for name, value in part.items():
+            value = np.asarray(value)[: count - at]
+            if name not in out:
+                out[name] = np.empty((count,) + value.shape[1:], value.dtype)
+            out[name][at : at + len(value)] = value
+    return out
+
+
+#: The program of each (structure, window, positions, batch) :func:`run` has called, so that a
+#: call does not recompute the executable store's key (see :func:`jaxmoc.cache.executable`).
+_called: dict = {}
 
 
 def frame_range(stored, start: int, stop: int) -> dict:
