@@ -85,6 +85,13 @@ def windows_part() -> dict:
     jaxmoc.decompress(data)
     out["whole_clip_frames"] = frames
     out["us_per_frame_whole_clip"] = best(lambda: jaxmoc.decompress(data)) / frames * 1e6
+    # the synthesis alone: the same clip from a loaded ClipSet (its store made), and every clip at once
+    one = jaxmoc.ClipSet([data])
+    one.whole()
+    out["us_per_frame_whole_clip_synthesis"] = best(lambda: one.whole()) / frames * 1e6
+    every = lib.clip_set()
+    every.whole()
+    out["us_per_frame_every_clip_batch"] = best(lambda: every.whole()) / out["frames"] * 1e6
     # the floor: the decoded clips as one float32 .npy memory map, windows gathered
     clip_set = lib.clip_set()
     whole = clip_set.whole()
@@ -133,7 +140,8 @@ def startup_part() -> dict:
             files[n] = tmp / f"walk{n}.jmoc"
             files[n].write_bytes(jaxmoc.compress(walk.slice(0, n), **quick))
         cache = tmp / "cache"
-        timed = ("import time, jaxmoc; jaxmoc.enable_compilation_cache(); data = open({path!r}, 'rb').read(); "
+        # the decode alone: jaxmoc's modules are imported first (importing them is start-up: below)
+        timed = ("import time, jaxmoc, jaxmoc.api; jaxmoc.enable_compilation_cache(); data = open({path!r}, 'rb').read(); "
                  "t = time.perf_counter(); jaxmoc.decompress(data); print(time.perf_counter() - t)")
         out["new_skeleton_empty_cache_s"] = _process(timed.format(path=str(files[1000])), cache)
         out["new_length_warm_cache_s"] = _process(timed.format(path=str(files[777])), cache)
@@ -146,6 +154,14 @@ def startup_part() -> dict:
                            check=True, env=env, capture_output=True)
             walls.append(time.perf_counter() - start)
         out["cli_decompress_1000_frames_warm_s"] = min(walls)
+        out["import_jaxmoc_api_s"] = min(_process("import time; t = time.perf_counter(); import jaxmoc.api; "
+                                                  "print(time.perf_counter() - t)", cache) for _ in range(3))
+        walls = []
+        for _ in range(3):  # the floor of any jax program: a new Python that imports jax
+            start = time.perf_counter()
+            subprocess.run([sys.executable, "-c", "import jax"], check=True, env=env)
+            walls.append(time.perf_counter() - start)
+        out["python_import_jax_wall_s"] = min(walls)
     return out
 
 
@@ -211,8 +227,11 @@ def write_markdown(r: dict) -> None:
                   f"({w['batch_ms']:.1f} ms a batch, {w['us_per_frame_batch']:.2f} µs/frame) |",
                   f"| the same through the sampler's prefetch thread | {w['windows_per_s_prefetch_loop']:.0f} windows/s |",
                   f"| one window alone | {w['one_window_ms']:.2f} ms |",
-                  f"| one whole clip ({w['whole_clip_frames']} frames, `jaxmoc.decompress`) | "
+                  f"| one whole clip ({w['whole_clip_frames']} frames, `jaxmoc.decompress`: read, synthesize, a Motion) | "
                   f"{w['us_per_frame_whole_clip']:.2f} µs/frame |",
+                  f"| the same clip's synthesis alone (`ClipSet.whole`, its store made) | "
+                  f"{w['us_per_frame_whole_clip_synthesis']:.2f} µs/frame |",
+                  f"| every clip of the library at once (`ClipSet.whole`) | {w['us_per_frame_every_clip_batch']:.2f} µs/frame |",
                   f"| first batch of a process (compile or cache) | {w['first_batch_s']:.2f} s |",
                   f"| floor: the decoded clips as a float32 `.npy` memory map | {w['npy_memmap_windows_per_s']:.0f} windows/s |",
                   f"| parsed from BVH (one parse a window: {w['bvh_parse_s'] * 1e3:.0f} ms) | {w['bvh_windows_per_s']:.1f} windows/s |",
@@ -223,7 +242,9 @@ def write_markdown(r: dict) -> None:
                   f"| first decode, new skeleton, empty cache | {s['new_skeleton_empty_cache_s']:.2f} |",
                   f"| first decode, new clip length, warm cache (same bucket) | {s['new_length_warm_cache_s']:.2f} |",
                   f"| first decode, new clip length, warm cache (another bucket) | {s['new_length_other_bucket_warm_cache_s']:.2f} |",
-                  f"| `jaxmoc decompress` of a 1000-frame file, warm cache, wall | {s['cli_decompress_1000_frames_warm_s']:.2f} |", ""]
+                  f"| `jaxmoc decompress` of a 1000-frame file, warm cache, wall | {s['cli_decompress_1000_frames_warm_s']:.2f} |",
+                  f"| importing `jaxmoc.api` (not in the decodes above) | {s['import_jaxmoc_api_s']:.2f} |",
+                  f"| floor: `python -c 'import jax'`, wall | {s['python_import_jax_wall_s']:.2f} |", ""]
     if "programs" in r:
         p = r["programs"]
         lines += [f"Every clip of `../shared/data/cmu` ({p['clips']} clips, {p['frames']} frames, "

@@ -2,9 +2,9 @@
 
 Error-bounded clips of one skeleton structure are decoded together by the programs of
 :mod:`jaxmoc.codec.programs`: their coefficients sit end to end in a
-:class:`~jaxmoc.codec.programs.TrackStore`, and one program, built per structure, store capacity,
-window length and batch size (each a power of two), decodes any windows of any of them, so a new
-clip length or window start compiles nothing. PGA/IK clips are decoded whole, one by one (IK), and
+:class:`~jaxmoc.codec.programs.TrackStore`, and one program, built per structure, window length
+(16, 32 or 64 frames; longer windows and whole clips are decoded as 64-frame tiles) and call size,
+decodes any windows of any of them, so a new clip length or window start compiles nothing. PGA/IK clips are decoded whole, one by one (IK), and
 their frames cut from that decode.
 
 Every result is a mapping of NumPy arrays: ``"rotations"`` ``(B, T, J, 4)`` local rotations
@@ -25,7 +25,7 @@ import numpy as np
 
 from .codec.bounded import read_bounded
 from .codec.header import read_sections, read_skeleton
-from .codec.programs import TrackStore, length_bucket
+from .codec.programs import TILE, TrackStore, length_bucket, tiled
 from .errors import JaxmocError
 
 __all__ = ["decode_batch", "ClipSet"]
@@ -106,8 +106,11 @@ class ClipSet:
                           length)
         for store, members in by_store.values():
             rows = [b for b, _ in members]
-            decoded = store.decode([r for _, r in members], starts[rows], window, positions)
-            if len(rows) == len(clips) and window == length:  # one store, every window: no copy
+            if length > TILE:  # long windows and whole clips: tiles, all in the calls of one program
+                decoded = tiled(store, [r for _, r in members], starts[rows], length, positions, frames[rows])
+            else:
+                decoded = store.decode([r for _, r in members], starts[rows], window, positions)
+            if len(rows) == len(clips) and decoded["root"].shape[1] == length:  # one store, every row: no copy
                 out.update(decoded)
                 continue
             self._put(out, rows, {k: v[:, :length] for k, v in decoded.items()}, len(clips), length)

@@ -29,7 +29,7 @@ from ..pyramid import ROTATION_SPACES, span_rows, synthesize_rows
 from ..skeleton import Skeleton
 
 __all__ = ["MIN_BUCKET", "length_bucket", "Structure", "TrackStore", "decode_windows", "decode_rows",
-           "gather_rows", "program", "run", "frame_range", "whole_clip", "TILE", "TILES_PER_CALL", "WINDOW_BATCH"]
+           "gather_rows", "program", "run", "frame_range", "whole_clip", "tiled", "call_batch", "TILE", "WINDOW_BATCH", "SMALL_BATCH", "PROGRAM_LEVELS"]
 
 #: The fewest frames a program is built for: shorter clips and windows share it.
 MIN_BUCKET = 16
@@ -303,10 +303,11 @@ def decode_windows(arrays: dict, rows, lengths, clips, starts, *, structure: Str
                        positions=positions)
 
 
-#: Frames per tile and tiles per call when a whole clip (or a frame range) is decoded: one
-#: program per structure serves every clip length (a tile recomputes the coarse levels it needs,
-#: about a third more work than one long span).
-TILE, TILES_PER_CALL = 128, 16
+#: Frames per tile when a whole clip, a frame range or a long window is decoded: tiles are windows
+#: of this length, so they share the window program. XLA's CPU code spreads a batch over the cores
+#: and vectorizes it: 64-frame tiles, many a call, ran at 1.0-1.4 µs/frame where one long span ran
+#: at 6.6 (2-core CPU, 2026-12-24).
+TILE = 64
 
 
 def program(structure: Structure, signature, window: int, positions: bool = False):
@@ -321,37 +322,47 @@ def program(structure: Structure, signature, window: int, positions: bool = Fals
     return executable("bounded-windows", fn, signature, static=(structure, window, positions))
 
 
-#: Windows per call of a window program (one alone is a call of its own): a batch of any size, split
-#: among the stores of its clips' structures, takes a fixed program per structure and window length.
+#: Windows per call of a window program: a batch of any size, split among the stores of its clips'
+#: structures, takes at most three programs per structure and window length (one window alone, up
+#: to :data:`SMALL_BATCH`, and this many a call).
 WINDOW_BATCH = 64
+SMALL_BATCH = 16
+
+
+def call_batch(count: int) -> int:
+    """Windows per call for ``count`` windows still to decode: 1, :data:`SMALL_BATCH` or
+    :data:`WINDOW_BATCH` (the fewest that hold them, short of a full call)."""
+    return 1 if count == 1 else SMALL_BATCH if count <= SMALL_BATCH else WINDOW_BATCH
 
 
 def run(store: TrackStore, clips, starts, window: int, positions: bool = False, batch: int | None = None) -> dict:
     """Windows ``[starts[i], starts[i] + window)`` of ``clips[i]``: rows gathered on the host,
-    decoded by :func:`program` ``batch`` windows a call (default: :data:`WINDOW_BATCH`, or 1 for
-    one window): NumPy arrays."""
+    decoded by :func:`program` ``batch`` windows a call (default: :func:`call_batch` of what is
+    left): NumPy arrays."""
     clips = np.asarray(clips, np.int32).reshape(-1)
     starts = np.asarray(starts, np.int32).reshape(-1)
     count = len(clips)
-    batch = (1 if count == 1 else WINDOW_BATCH) if batch is None else batch
     out: dict = {}
-    for at in range(0, count, batch):
-        c, s = clips[at : at + batch], starts[at : at + batch]
-        c, s = np.pad(c, (0, batch - len(c))), np.pad(s, (0, batch - len(s)))
+    at = 0
+    while at < count:
+        size = call_batch(count - at) if batch is None else batch
+        c, s = clips[at : at + size], starts[at : at + size]
+        c, s = np.pad(c, (0, size - len(c))), np.pad(s, (0, size - len(s)))
         gathered = gather_rows(store.arrays, store.rows, store.lengths, c, s, window, store.structure.levels)
         lengths = store.lengths[c]
-        key = (store.structure, window, positions, batch)
+        key = (store.structure, window, positions, size)
         if (fn := _called.get(key)) is None:
             signature = jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), (gathered, lengths, s))
             fn = _called[key] = program(store.structure, signature, window, positions)
         part = fn(gathered, lengths, s)
-        if count <= batch:  # one call: one copy (writable NumPy arrays, as a user expects)
-            return {name: np.array(value[:count]) for name, value in part.items()}
+        if count <= size:  # one call: one copy (writable NumPy arrays, as a user expects)
+            return {name: np.asarray(value)[:count].copy() for name, value in part.items()}
         for name, value in part.items():
             value = np.asarray(value)[: count - at]
             if name not in out:
                 out[name] = np.empty((count,) + value.shape[1:], value.dtype)
             out[name][at : at + len(value)] = value
+        at += size
     return out
 
 
@@ -361,14 +372,31 @@ _called: dict = {}
 
 
 def frame_range(stored, start: int, stop: int) -> dict:
-    """Frames ``[start, stop)`` of one :class:`~jaxmoc.codec.bounded.BoundedStored` clip (all of
-    them by default), in tiles of :data:`TILE` frames through the one program of its structure:
+    """Frames ``[start, stop)`` of one :class:`~jaxmoc.codec.bounded.BoundedStored` clip, in tiles
+    of :data:`TILE` frames through the window program of its structure (:func:`tiled`):
     ``{"rotations" (n, J, 4), "root" (n, 3), "translations" (n, A, 3)}``."""
-    store = TrackStore.of([stored])
-    tiles = np.arange(start, stop, TILE)
-    out = run(store, np.zeros(len(tiles), np.int32), tiles, TILE, batch=TILES_PER_CALL)
-    return {name: value.reshape((value.shape[0] * value.shape[1],) + value.shape[2:])[: stop - start]
-            for name, value in out.items()}
+    return {name: value[0] for name, value in tiled(TrackStore.of([stored]), [0], [start], stop - start).items()}
+
+
+def tiled(store: TrackStore, clips, starts, length: int, positions: bool = False, frames=None) -> dict:
+    """Frames ``[starts[i], starts[i] + length)`` of ``clips[i]`` decoded as :data:`TILE`-frame
+    windows (all of every clip in the calls of one program): NumPy arrays ``(B, length, ...)``.
+    Only the first ``frames[i]`` (default ``length``) of row ``i`` are decoded; the rest, and
+    frames past a clip's end, are padding."""
+    clips = np.asarray(clips, np.int32).reshape(-1)
+    wanted = np.full(len(clips), length) if frames is None else np.minimum(np.asarray(frames).reshape(-1), length)
+    tiles = -(-wanted // TILE)  # per row
+    rows = np.repeat(np.arange(len(clips)), tiles)
+    index = np.arange(len(rows)) - np.repeat(np.cumsum(tiles) - tiles, tiles)  # tile k of its row
+    firsts = np.asarray(starts, np.int64).reshape(-1)[rows] + TILE * index
+    decoded = run(store, clips[rows], firsts.astype(np.int32), TILE, positions)
+    span = -(-int(length) // TILE) * TILE
+    out = {}
+    for name, value in decoded.items():
+        whole = out[name] = np.zeros((len(clips), span) + value.shape[2:], value.dtype)
+        whole.reshape((len(clips), span // TILE, TILE) + value.shape[2:])[rows, index] = value
+        out[name] = whole[:, :length]
+    return out
 
 
 def whole_clip(stored) -> dict:
