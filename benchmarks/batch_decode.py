@@ -173,6 +173,7 @@ def programs_part() -> dict:
     from jaxmoc.codec import BoundedSettings, encode_bounded
 
     files = []
+    at_start = ExecutableStats.built + ExecutableStats.loaded
     for path in sorted(DATA.rglob("*.bvh")) + sorted(DATA.rglob("*.amc")):
         if path.suffix == ".amc":
             asf = next((a for a in [path.with_name(path.stem.split("_")[0] + ".asf")] +
@@ -193,6 +194,7 @@ def programs_part() -> dict:
     return {"clips": len(files), "frames": int(sum(f for *_, f in files)),
             "skeleton_hierarchies": len(set(clip_set.hierarchy)), "structures": len(structures),
             "programs": ExecutableStats.built + ExecutableStats.loaded - before,
+            "programs_encoding": before - at_start,
             "seconds": time.perf_counter() - start}
 
 
@@ -248,8 +250,9 @@ def write_markdown(r: dict) -> None:
     if "programs" in r:
         p = r["programs"]
         lines += [f"Every clip of `../shared/data/cmu` ({p['clips']} clips, {p['frames']} frames, "
-                  f"{p['skeleton_hierarchies']} skeletons, {p['structures']} structures with their pyramid levels), "
-                  f"decoded whole and at 50 random {LENGTH}-frame windows each: **{p['programs']} programs** "
+                  f"{p['skeleton_hierarchies']} skeletons, {p['structures']} decoding structures), encoded "
+                  f"error-bounded, built **{p.get('programs_encoding', '?')} programs** (the encoder's decode checks), "
+                  f"then decoded whole and at 50 random {LENGTH}-frame windows each built **{p['programs']} more** "
                   f"({p['seconds']:.0f} s).", ""]
     (RESULTS / "batch_decode.md").write_text("\n".join(lines))
 
