@@ -27,8 +27,8 @@ def encoded():
 
 @pytest.fixture(scope="module")
 def walk_cuts():
-    """The walk cut to ten lengths in two length buckets (129..256 and 257..512 frames: 6 and 7
-    pyramid levels), error-bounded at 2 cm with the closed loop's shortest search."""
+    """The walk cut to ten lengths (129..256 and 257..512 frames: 6 and 7 pyramid levels),
+    error-bounded at 2 cm with the closed loop's shortest search."""
     walk = jaxmoc.load(jaxmoc.sample_path("walk"))
     quick = BoundedSettings(2.0, **QUICK)
     lengths = [130, 151, 199, 230, 256, 300, 333, 400, 471, 512]
@@ -36,8 +36,8 @@ def walk_cuts():
 
 
 def test_windows_and_clip_lengths_build_one_program_per_bucket(encoded, walk_cuts):
-    """50 random windows of one clip, and ten clips of different lengths (two buckets), equal the
-    same frames of the whole decode and build no more programs than the buckets."""
+    """50 random windows of one clip, and ten clips of different lengths and pyramid levels, equal
+    the same frames of the whole decode and build one program each at most."""
     _, _, enc = encoded["walk", 1.0]
     whole = jaxmoc.decompress(enc.data)
     clips = jaxmoc.ClipSet([enc.data])
@@ -53,7 +53,10 @@ def test_windows_and_clip_lengths_build_one_program_per_bucket(encoded, walk_cut
     before = _programs()
     decoded = [jaxmoc.decompress(data) for data in files]
     assert [m.num_frames for m in decoded] == lengths
-    assert _programs() - before <= 2  # the two buckets' whole-clip programs at most (the encoder built them)
+    assert _programs() - before <= 1  # one tile program for every length (the encoder built it)
+    # 6 and 7 pyramid levels, one store: the programs synthesize 4, the coarser ones are the store's
+    clip_set = jaxmoc.ClipSet(files)
+    assert len({id(clip_set._bounded[i][0]) for i in range(len(files))}) == 1
     batch = jaxmoc.decode_batch(files)
     for i, m in enumerate(decoded):
         _same_rotations(batch["rotations"][i, : lengths[i]], m.rotations)

@@ -40,19 +40,24 @@ def jitted():
 
     @jax.jit
     def round_trip_q(q):
-        return [synthesize(analyze(q, space=space)[0]) for space in ROTATION_SPACES]
+        return synthesize(analyze(q, space="quaternion")[0])
 
-    return round_trip, round_trip_q
+    @jax.jit
+    def round_trip_c(q):
+        return synthesize(analyze(q, space="chordal")[0])
+
+    return round_trip, round_trip_q, round_trip_c
 
 
 @pytest.mark.parametrize("n", JIT_LENGTHS)
 def test_perfect_reconstruction_jitted_float32(n, jitted):
-    round_trip, round_trip_q = jitted
+    round_trip, round_trip_q, round_trip_c = jitted
     x = jnp.asarray(RNG.normal(size=(n, 3)) * 10, jnp.float32)
     assert float(jnp.max(jnp.abs(round_trip(x) - x))) < 1e-5
     q = random_quaternion_walk(n)
-    for back in round_trip_q(q):
-        assert float(jnp.max(quat.geodesic_distance(back, q))) < 1e-5
+    assert float(jnp.max(quat.geodesic_distance(round_trip_q(q), q))) < 1e-5
+    if n in (1, 5, 65):  # the chordal space at a few lengths (each is a compile): the ends and a long one
+        assert float(jnp.max(quat.geodesic_distance(round_trip_c(q), q))) < 1e-5
 
 
 def test_every_level_count_reconstructs():
