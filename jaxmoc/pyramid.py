@@ -6,11 +6,13 @@ samples by 4-point Deslauriers-Dubuc interpolation (weights -1/16, 9/16, 9/16, -
 tangent space at the coarse sample to its left: ``Exp_b(sum_m w_m Log_b(c_m))``. The *detail* is the
 correction, a tangent vector at the prediction (``x - pred`` in R^d, ``log(pred^-1 x)`` on quaternions).
 
-The ``"chordal"`` space (error-bounded files of format version 4) codes unit quaternions with no
-trigonometry: the prediction is the same weighted sum taken in R^4 (each neighbour on the base's
-hemisphere) and projected back to the sphere, and the detail is the Gibbs vector of
-``pred^-1 x`` (:func:`jaxmoc.quaternions.gibbs`). For samples a few degrees apart the two agree to
-second order; the decoder does three times less arithmetic and no transcendental at all.
+The ``"chordal"`` space (error-bounded files of format version 4) codes the finest
+:data:`CHORDAL_LEVELS` levels of unit quaternions with no trigonometry: the prediction is the same
+weighted sum taken in R^4 (each neighbour on the base's hemisphere) and projected back to the
+sphere, and the detail is the Gibbs vector of ``pred^-1 x`` (:func:`jaxmoc.quaternions.gibbs`);
+its coarser levels are coded as in the tangent space (:func:`level_space`). For samples a few
+degrees apart the two agree to second order; a window's decode, which computes the finest levels
+only, does three times less arithmetic and no transcendental at all.
 Near the ends the prediction drops to quadratic, linear or constant, so any length ``N >= 1`` works
 and a full pyramid reconstructs exactly.
 
@@ -41,13 +43,23 @@ from .errors import InvalidMotionError
 
 __all__ = ["Pyramid", "analyze", "synthesize", "max_levels", "level_sizes", "drop_finest", "from_codes", "Space",
            "predict", "log_at", "exp_at", "interleave", "quantize", "odd_frames", "prepare", "quantize_coarsest",
-           "span_sizes", "synthesize_span"]
+           "span_sizes", "synthesize_span", "ROTATION_SPACES", "CHORDAL_LEVELS", "level_space"]
 
 Space = Literal["euclidean", "quaternion", "chordal"]
 
 #: The spaces whose samples are unit quaternions: the tangent-space predictor with rotation-vector
 #: details, and the chordal predictor with Gibbs-vector details (see the module doc).
 ROTATION_SPACES = ("quaternion", "chordal")
+
+#: The levels the chordal space predicts chordally, the finest: its coarser levels are predicted in
+#: the tangent space, as ``"quaternion"`` (their samples are far apart, where the chord strays from
+#: the geodesic; a decoder synthesizes them once per clip, not per window).
+CHORDAL_LEVELS = 4
+
+
+def level_space(space: str, level: int) -> str:
+    """The space level ``level``'s odd samples (0 = finest) are predicted and corrected in."""
+    return "quaternion" if space == "chordal" and level >= CHORDAL_LEVELS else space
 
 
 def max_levels(length: int) -> int:
@@ -251,32 +263,35 @@ def analyze(
     for level in range(levels - 1, -1, -1):
         fine = x[:: 2**level]
         odd_true = fine[1::2]
-        pred = predict(space, current, odd_true.shape[0])
+        here = level_space(space, level)
+        pred = predict(here, current, odd_true.shape[0])
         if level < drop:
             d = quat.array_namespace(x).zeros(odd_true.shape[:-1] + (3 if space in ROTATION_SPACES else x.shape[-1],),
                                               x.dtype)
             codes = None
         else:
-            d = log_at(space, pred, odd_true)
+            d = log_at(here, pred, odd_true)
             codes = None
             if detail_step is not None:
                 codes, d = quantize(d, detail_step)
         details.append(d)
         detail_codes.append(codes)
-        current = interleave(current, exp_at(space, pred, d), sizes[level])
+        current = interleave(current, exp_at(here, pred, d), sizes[level])
     pyramid = Pyramid(coarse, tuple(details), n, space)
     quantized = coarse_step is not None or detail_step is not None
     return pyramid, ((coarse_codes, tuple(detail_codes)) if quantized else None)
 
 
-def synthesize(pyramid: Pyramid) -> jax.Array:
-    """Rebuild the ``(N, D)`` track from its pyramid (exact inverse of a lossless :func:`analyze`)."""
+def synthesize(pyramid: Pyramid, finest: int = 0) -> jax.Array:
+    """Rebuild the ``(N, D)`` track from its pyramid (exact inverse of a lossless :func:`analyze`).
+    ``finest``: the level of a larger pyramid the samples are (its coarser levels alone given)."""
     sizes = level_sizes(pyramid.length, pyramid.levels)
     current = pyramid.coarse
     for i, d in enumerate(pyramid.details):
         level = pyramid.levels - 1 - i
-        pred = predict(pyramid.space, current, d.shape[0])
-        current = interleave(current, exp_at(pyramid.space, pred, d), sizes[level])
+        here = level_space(pyramid.space, level + finest)
+        pred = predict(here, current, d.shape[0])
+        current = interleave(current, exp_at(here, pred, d), sizes[level])
     return current
 
 
@@ -309,8 +324,9 @@ def synthesize_window(pyramid: Pyramid, start: int, stop: int) -> jax.Array:
         even, odd = fine[fine % 2 == 0] // 2, fine[fine % 2 == 1] // 2
         idx, w = _stencil(sizes[level + 1], d.shape[0])
         neighbours = np.clip(idx[odd] - clo, 0, chi - clo - 1)  # zero-weight entries may fall outside
-        pred = _predict_rows(pyramid.space, current, neighbours, w[odd], np.minimum(odd, sizes[level + 1] - 1) - clo)
-        values = xp.concatenate([current[even - clo], exp_at(pyramid.space, pred, d[odd])], axis=0)
+        here = level_space(pyramid.space, level)
+        pred = _predict_rows(here, current, neighbours, w[odd], np.minimum(odd, sizes[level + 1] - 1) - clo)
+        values = xp.concatenate([current[even - clo], exp_at(here, pred, d[odd])], axis=0)
         order = np.argsort(np.concatenate([np.flatnonzero(fine % 2 == 0), np.flatnonzero(fine % 2 == 1)]))
         current = values[order]
     return current
@@ -427,13 +443,18 @@ def synthesize_rows(coarse: jax.Array, details: tuple[jax.Array, ...], length, s
     # computed on component-major arrays (D, n, ...) (see quaternions.product): XLA's CPU code runs
     # several times faster than on a trailing axis of 4
     current = jnp.moveaxis(coarse, -1, 0)
-    if space == "quaternion":
-        log_at_ = lambda base, x: jnp.stack(quat.rminus_parts(tuple(x), tuple(base)))  # noqa: E731
-        exp_at_ = lambda base, v: jnp.stack(quat.rplus_parts(tuple(base), tuple(v)))  # noqa: E731
-    else:
-        log_at_, exp_at_ = (lambda base, x: x - base), (lambda base, v: base + v)
 
-    def predicted(neighbours, weights):
+    def log_at_(space, base, x):
+        if space == "quaternion":
+            return jnp.stack(quat.rminus_parts(tuple(x), tuple(base)))
+        return x - base
+
+    def exp_at_(space, base, v):
+        if space == "quaternion":
+            return jnp.stack(quat.rplus_parts(tuple(base), tuple(v)))
+        return base + v
+
+    def predicted(space, neighbours, weights):
         """The odd samples' prediction from coarse neighbours ``m - 1 .. m + 2``: in the tangent
         space at ``m`` (the base's own tangent is zero: three logs, not four), or, in the chordal
         space, their weighted sum in R^4 each on the base's hemisphere (left unnormalised: the
@@ -445,15 +466,15 @@ def synthesize_rows(coarse: jax.Array, details: tuple[jax.Array, ...], length, s
                 facing = jnp.sum(neighbours[k] * base, axis=0, keepdims=True) >= 0
                 out = out + jnp.where(facing, weights[k][None], -weights[k][None]) * neighbours[k]
             return out
-        return exp_at_(base, sum(weights[k][None] * log_at_(base, neighbours[k]) for k in (0, 2, 3)))
+        return exp_at_(space, base, sum(weights[k][None] * log_at_(space, base, neighbours[k]) for k in (0, 2, 3)))
 
-    def corrected(pred, d):
+    def corrected(space, pred, d):
         """The odd samples: the prediction moved by their details ``d`` (component-major)."""
         if space == "chordal":
             return jnp.stack(quat.normalize_parts(quat.product(tuple(pred), quat.half_gibbs_parts(tuple(d)))))
-        return exp_at_(pred, d)
+        return exp_at_(space, pred, d)
 
-    def finer(current, d, first, below, coarse_count):
+    def finer(space, current, d, first, below, coarse_count):
         """One level finer: ``2 * len(d)`` samples from the span at ``below`` (``current``)."""
         half = d.shape[0]
         m = first // 2 + jnp.arange(half)  # the odd samples, and the coarse samples before them
@@ -465,24 +486,36 @@ def synthesize_rows(coarse: jax.Array, details: tuple[jax.Array, ...], length, s
         base = neighbours[1]
         weights = _stencil_weights(m, coarse_count, coarse.dtype).T  # (4, half)
         weights = weights.reshape(weights.shape + (1,) * (coarse.ndim - 2))
-        odd = corrected(predicted(neighbours, weights), jnp.moveaxis(d, -1, 0))
+        odd = corrected(space, predicted(space, neighbours, weights), jnp.moveaxis(d, -1, 0))
         return jnp.stack([base, odd], axis=2).reshape((base.shape[0], 2 * half) + base.shape[2:])
 
-    # the coarse levels whose spans (in and out) have reached their common size: one shape, one
-    # compiled step (XLA compiles one body for them all)
-    scanned = sum(1 for level in range(levels) if sizes[level] == sizes[level + 1] == sizes[-1])
-    if scanned:
-        order = range(levels - 1, levels - 1 - scanned, -1)  # the levels they make, coarse to fine
+    def converged(level):
+        """Whether the step making ``level`` keeps the spans' common coarse size, in and out."""
+        return sizes[level] == sizes[level + 1] == sizes[-1]
 
-        def step(current, level_data):
-            return finer(current, *level_data), None
+    made = list(range(levels - 1, -1, -1))  # the levels each step makes, coarse to fine
+    at = 0
+    while at < levels:
+        level = made[at]
+        step_space = level_space(space, level)
+        # a run of steps of one shape and one space: one scanned step (XLA compiles one body for them)
+        run = 1
+        while (at + run < levels and converged(level) and converged(made[at + run])
+               and level_space(space, made[at + run]) == step_space):
+            run += 1
+        if run > 1:
+            order = made[at : at + run]
 
-        current, _ = jax.lax.scan(step, current, (jnp.stack(details[:scanned]), jnp.stack([firsts[lv] for lv in order]),
-                                                  jnp.stack([firsts[lv + 1] for lv in order]),
-                                                  jnp.stack([counts[lv + 1] for lv in order])))
-    for i in range(scanned, levels):
-        level = levels - 1 - i
-        current = finer(current, details[i], firsts[level], firsts[level + 1], counts[level + 1])
+            def step(current, level_data, step_space=step_space):
+                return finer(step_space, current, *level_data), None
+
+            current, _ = jax.lax.scan(step, current, (jnp.stack(details[at : at + run]),
+                                                      jnp.stack([firsts[lv] for lv in order]),
+                                                      jnp.stack([firsts[lv + 1] for lv in order]),
+                                                      jnp.stack([counts[lv + 1] for lv in order])))
+        else:
+            current = finer(step_space, current, details[at], firsts[level], firsts[level + 1], counts[level + 1])
+        at += run
     out = jnp.moveaxis(current, 0, -1)
     return jax.lax.dynamic_slice_in_dim(out, start - firsts[0], window, axis=0)
 

@@ -248,3 +248,21 @@ def test_a_window_is_the_whole_tracks_samples_exactly(n, data):
     pyramid, _ = analyze(x, levels, space, coarse_step=0.01, detail_step=0.01)
     np.testing.assert_array_equal(np.asarray(synthesize_window(pyramid, start, stop)),
                                   np.asarray(synthesize(pyramid))[start:stop])
+
+
+def test_the_chordal_space_codes_its_coarse_levels_in_the_tangent_space():
+    """Format version 4: the finest CHORDAL_LEVELS levels chordal, the coarser ones as the
+    tangent space (a decoder synthesizes those once per clip); a sub-pyramid of the coarse levels
+    alone synthesizes the same samples given the level it ends at."""
+    from jaxmoc.pyramid import CHORDAL_LEVELS, Pyramid
+
+    q = random_quaternion_walk(300, 0.1, xp=np)
+    chordal, _ = analyze(q, 7, "chordal")
+    tangent, _ = analyze(q, 7, "quaternion")
+    coarse_levels = 7 - CHORDAL_LEVELS
+    for i in range(7):
+        same = np.array_equal(chordal.details[i], tangent.details[i])
+        assert same == (i < coarse_levels), i  # details coarsest first
+    top = Pyramid(chordal.coarse, chordal.details[:coarse_levels], level_sizes(300, 7)[CHORDAL_LEVELS], "chordal")
+    level4 = synthesize(top, finest=CHORDAL_LEVELS)
+    np.testing.assert_allclose(level4, quat.make_continuous(q)[:: 2**CHORDAL_LEVELS], atol=1e-12)

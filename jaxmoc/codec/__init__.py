@@ -9,7 +9,7 @@
 * :mod:`~jaxmoc.codec.bounded`: the error-bounded representation (every joint's rotation, a step
   per joint from an error budget, closed loop), and :mod:`~jaxmoc.codec.programs`, its pure-JAX
   decoding programs that do not depend on the clip (windows and batches, one program per
-  structure and length bucket);
+  skeleton structure, window length and call size);
 * :mod:`~jaxmoc.codec.decoder`: codes -> pyramids -> tracks (:func:`read`) -> IK in PGA
   coordinates (:mod:`jaxmoc.ik`) -> Motion (:func:`reconstruct`).
 

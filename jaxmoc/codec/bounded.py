@@ -42,7 +42,7 @@ from .. import quaternions as quat
 from ..bitstream import decode_varints, encode_varints, pack
 from ..errors import InvalidMotionError, InvalidSettingsError, JmocFormatError
 from ..kinematics import Kinematics, reference_positions
-from ..pyramid import (ROTATION_SPACES, analyze, exp_at, interleave, level_sizes, log_at, max_levels, odd_frames, predict, prepare,
+from ..pyramid import (ROTATION_SPACES, level_space, analyze, exp_at, interleave, level_sizes, log_at, max_levels, odd_frames, predict, prepare,
                        quantize, quantize_coarsest, synthesize)
 from ..skeleton import Motion, Skeleton
 from .budget import FrameErrors
@@ -53,7 +53,7 @@ from .layout import Layout, default_levels, split_motion
 __all__ = ["BoundedSettings", "BoundedEncoded", "lever_arms", "analytic_steps", "encode_bounded", "read_bounded",
            "decode_bounded", "max_error_cm", "REPRESENTATION"]
 
-#: The header's ``representation`` of these files (format version 2).
+#: The header's ``representation`` of these files (format version 4, or 2 before the chordal space).
 REPRESENTATION = "bounded"
 #: How far another machine's float32 decode may move a point (cm): the encoder keeps every point
 #: this much inside the bound, so the promise holds for a decode on another device or chunking.
@@ -260,13 +260,14 @@ class _Tracks:
             coarse_codes.append(codes)
         for level in range(levels - 1, -1, -1):
             frames = odd_frames(n, level)
-            preds = [predict(space, c, len(frames)) for c, (_, _, space) in zip(current, groups)]
+            here = [(first, count, level_space(space, level)) for first, count, space in groups]  # this level's spaces
+            preds = [predict(space, c, len(frames)) for c, (_, _, space) in zip(current, here)]
             codes = [quantize(log_at(space, p, x[frames]), np.asarray(steps[f : f + c])[:, None])[0]
-                     for p, x, (f, c, space) in zip(preds, values, groups)]
+                     for p, x, (f, c, space) in zip(preds, values, here)]
             if level < depth:
-                self._round_toward_zero(frames, groups, preds, codes, steps, [x[frames] for x in values], passes, bound,
+                self._round_toward_zero(frames, here, preds, codes, steps, [x[frames] for x in values], passes, bound,
                                         reference, skeleton, offsets)
-            for g, (first, count, space) in enumerate(groups):
+            for g, (first, count, space) in enumerate(here):
                 step = np.asarray(steps[first : first + count], np.float64)[:, None]
                 current[g] = interleave(current[g], exp_at(space, preds[g], codes[g] * step), sizes[level])
                 detail_codes[g].append(codes[g])
@@ -405,7 +406,8 @@ class BoundedEncoded:
     """The result of :func:`encode_bounded`: the bytes and what the closed loop measured.
 
     Attributes:
-        data: the ``.jmoc`` bytes (format version 2, representation ``"bounded"``).
+        data: the ``.jmoc`` bytes (format version 4, or 2 for the ``"quaternion"`` rotation space;
+            representation ``"bounded"``).
         settings: the settings used.
         measured_max_error_cm: the decoder's largest error over every point and frame (float64 FK).
         scale: the root position's final step over its analytic step (the global factor, before

@@ -2,12 +2,13 @@
 
 A :class:`TrackStore` holds the dequantized pyramid coefficients of one or many error-bounded
 clips of one *structure* (the same joints, parents, End Sites, channel layout, animated joints and
-pyramid levels), end to end per level, each clip's frames starting on a multiple of ``2^L``. Its
-arrays' shapes depend on the structure and on a frame capacity (a power of two), never on one
-clip's length. :func:`decode_windows` is the pure JAX decode of windows ``[start, start + T)`` of
-any of its clips: the clip, its length and the start are data, so one traced program serves every
-clip, length and window of a store capacity, window length ``T`` and batch size
-(:func:`program`, kept by :func:`jaxmoc.cache.executable` in memory and on disk).
+rotation space; pyramid levels cut to at most :data:`PROGRAM_LEVELS`, the coarser ones synthesized
+once on the host), end to end per level, each clip's frames starting on a multiple of ``2^L``.
+Rows are gathered on the host, so a program's shapes depend on the structure, the window length
+and the call size alone. :func:`decode_windows` is the pure JAX decode of windows ``[start, start
++ T)`` of any of its clips: the clip, its length and the start are data, so one traced program
+serves every clip, length and window of a window length ``T`` and call size (:func:`program`, kept
+by :func:`jaxmoc.cache.executable` in memory and on disk).
 
 Per window it returns the local rotations reduced to the channels (or ASF dofs) the source holds
 (the decoder's output, and what the encoder's closed loop bounded), the root position, animated
@@ -208,7 +209,7 @@ def _reduced(clip, levels: int) -> tuple[list, tuple]:
         samples = np.swapaxes(np.asarray(c, np.float64), 0, 1)  # (n_L, B, 3)
         top = Pyramid(quat.exp(samples) if rotations else samples,
                       tuple(np.swapaxes(np.asarray(x, np.float64), 0, 1) for x in d[:drop]), count, group.space)
-        values = synthesize(top)
+        values = synthesize(top, finest=levels)
         coarse.append(np.swapaxes(np.asarray(quat.log(values) if rotations else values, np.float32), 0, 1))
     return coarse, tuple(d[drop:] for d in clip.details)
 
