@@ -99,7 +99,9 @@ def _outside(skeleton, chains):
 def test_pinning_the_feet_of_an_error_bounded_file_keeps_the_bound_and_lowers_the_slide(bounded_walk, tmp_path, capsys):
     """``jaxmoc edit --pin-feet`` on an error-bounded file: the feet held by leg IK (toe, ankle, knee,
     hip), encoded again at the file's bound; every point outside the legs within that bound of the
-    input's decode, the feet sliding less on the ground, and the file decoding."""
+    input's decode; the edit itself stops the feet sliding, and the new file keeps the pinned feet
+    within the bound of where they were pinned (what is left of the slide is that bound's noise:
+    up to 2 E between a contact's first and last frames)."""
     from jaxmoc.cli import main
 
     from jaxmoc.metrics import contact_frames, foot_slide
@@ -118,7 +120,10 @@ def test_pinning_the_feet_of_an_error_bounded_file_keeps_the_bound_and_lowers_th
     assert np.linalg.norm(pa[:, outside] - pb[:, outside], axis=-1).max() * cm <= 1.0
     contact = contact_frames(pb[:, feet], 1, s.height(), before.frame_time)
     slide = [foot_slide(p[:, feet], contact, before.frame_time) * cm for p in (pb, pa)]
-    assert slide[1] < 0.7 * slide[0], slide
+    pinned = jaxmoc.global_positions(editing.edit_motion(before, editing.MotionEdit(pin_feet=True)))
+    assert foot_slide(pinned[:, feet], contact, before.frame_time) * cm < 0.3 * slide[0]
+    on_ground = np.linalg.norm(pa[:, feet] - pinned[:, feet], axis=-1)[contact]
+    assert on_ground.size and on_ground.max() * cm <= 1.0
     # the command says what it changed: bytes and slide, before and after
     assert f"{path.stat().st_size} -> {out.stat().st_size} bytes" in said
     assert f"feet slide on the ground {slide[0]:.2f} -> {slide[1]:.2f} cm/s" in said, said
