@@ -12,7 +12,8 @@ weighted sum taken in R^4 (each neighbour on the base's hemisphere) and projecte
 sphere, and the detail is the Gibbs vector of ``pred^-1 x`` (:func:`jaxmoc.quaternions.gibbs`);
 its coarser levels are coded as in the tangent space (:func:`level_space`). For samples a few
 degrees apart the two agree to second order; a window's decode, which computes the finest levels
-only, does three times less arithmetic and no transcendental at all.
+only, does three times less arithmetic and no trigonometry past the ``exp`` of its coarsest
+samples.
 Near the ends the prediction drops to quadratic, linear or constant, so any length ``N >= 1`` works
 and a full pyramid reconstructs exactly.
 

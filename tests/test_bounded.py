@@ -184,11 +184,26 @@ def _distortion(a, b):
     return 100 * np.linalg.norm(a - b) / np.linalg.norm(a - a.mean(axis=0))
 
 
+def test_the_version_4_error_bounded_fixture_decodes_as_when_written():
+    """The walk's first 200 frames at 1 cm in format version 4 (tests/data, written 2026-12-24),
+    and their decode then: a later decoder must give the same motion, within what the decoder
+    promises across machines (1e-4 cm), and so within the bound."""
+    data = (ROOT / "tests" / "data" / "v4_walk_200_bounded.jmoc").read_bytes()
+    expected = np.load(ROOT / "tests" / "data" / "v4_walk_200_bounded_decoded.npz")["positions"]
+    assert container_version(data) == 4
+    decoded = decode_bounded(data)
+    positions = np.asarray(jaxmoc.global_positions(decoded))
+    assert worst_error_cm(positions, expected, decoded.skeleton.cm_per_unit) <= 1e-4
+    walk = jaxmoc.load(jaxmoc.sample_path("walk")).slice(0, 200)
+    assert worst_error_cm(positions, reference_positions(walk), decoded.skeleton.cm_per_unit) <= 1.0
+
+
 def test_the_version_2_error_bounded_fixture_decodes_as_before():
     """An error-bounded file written before format version 4 (tests/data: the walk's first 200
-    frames at 1 cm, rotations in the tangent-space "quaternion" space) decodes to its decode at
-    that time, within what the decoder promises across machines (1e-4 cm), and within its bound;
-    the encoder still writes that version when asked for that space."""
+    frames at 1 cm, rotations in the tangent-space "quaternion" space), written and decoded by the
+    code of commit 5a5f41f, decodes to that decode within what the decoder promises across
+    machines (1e-4 cm), and within its bound; the encoder still writes that version when asked for
+    that space."""
     data = (ROOT / "tests" / "data" / "v2_walk_200_bounded.jmoc").read_bytes()
     expected = np.load(ROOT / "tests" / "data" / "v2_walk_200_bounded_decoded.npz")["positions"]
     assert container_version(data) == 2

@@ -177,7 +177,8 @@ class TrackStore:
 
     def decode(self, clips, starts, window: int, positions: bool = False) -> dict:
         """Windows ``[starts[i], starts[i] + window)`` of clips ``clips[i]`` (indices into the
-        store), in one call of the store's program: NumPy arrays (see :func:`decode_windows`)."""
+        store), in calls of the store's programs (:func:`run`): NumPy arrays (see
+        :func:`decode_windows`)."""
         return run(self, clips, starts, window, positions)
 
 
@@ -343,6 +344,8 @@ def run(store: TrackStore, clips, starts, window: int, positions: bool = False, 
     clips = np.asarray(clips, np.int32).reshape(-1)
     starts = np.asarray(starts, np.int32).reshape(-1)
     count = len(clips)
+    if not count or len(starts) != count:
+        raise ValueError(f"give one start per window, at least one (got {count} clips, {len(starts)} starts)")
     out: dict = {}
     at = 0
     while at < count:
@@ -351,10 +354,15 @@ def run(store: TrackStore, clips, starts, window: int, positions: bool = False, 
         c, s = np.pad(c, (0, size - len(c))), np.pad(s, (0, size - len(s)))
         gathered = gather_rows(store.arrays, store.rows, store.lengths, c, s, window, store.structure.levels)
         lengths = store.lengths[c]
-        key = (store.structure, window, positions, size)
+        # what jaxmoc.cache.executable's key reads of the process, too (a process may change them)
+        key = (store.structure, window, positions, size, jax.config.jax_enable_x64,
+               str(jax.config.jax_default_matmul_precision), jax.default_backend())
         if (fn := _called.get(key)) is None:
             signature = jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), (gathered, lengths, s))
-            fn = _called[key] = program(store.structure, signature, window, positions)
+            fn = program(store.structure, signature, window, positions)
+            if len(_called) >= CALLED_SLOTS:  # the oldest first, as jaxmoc.cache keeps its executables
+                _called.pop(next(iter(_called)))
+            _called[key] = fn
         part = fn(gathered, lengths, s)
         if count <= size:  # one call: one copy (writable NumPy arrays, as a user expects)
             return {name: np.asarray(value)[:count].copy() for name, value in part.items()}
@@ -367,9 +375,11 @@ def run(store: TrackStore, clips, starts, window: int, positions: bool = False, 
     return out
 
 
-#: The program of each (structure, window, positions, batch) :func:`run` has called, so that a
-#: call does not recompute the executable store's key (see :func:`jaxmoc.cache.executable`).
+#: The program of each (structure, window, positions, call size, process settings) :func:`run` has
+#: called, so that a call does not recompute the executable store's key (0.5 ms; see
+#: :func:`jaxmoc.cache.executable`), at most :data:`CALLED_SLOTS` of them.
 _called: dict = {}
+CALLED_SLOTS = 32
 
 
 def frame_range(stored, start: int, stop: int) -> dict:
