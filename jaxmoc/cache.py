@@ -93,7 +93,7 @@ def executable(name: str, fn: Callable, args: tuple, static=()) -> Callable:
 
     # the dtypes JAX will trace with (float64 is float32 unless x64 is on): what the stored program holds
     structs = jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, jax.dtypes.canonicalize_dtype(a.dtype)), args)
-    key = _key(name, static, structs)
+    key = _known_key(name, static, structs)
     with _lock:
         if key in _memory:
             _memory.move_to_end(key)
@@ -111,6 +111,30 @@ def executable(name: str, fn: Callable, args: tuple, static=()) -> Callable:
         while len(_memory) > MEMORY_SLOTS:
             _memory.popitem(last=False)
     return compiled
+
+
+def _known_key(name: str, static, args) -> str:
+    """:func:`_key`, remembered for hashable ``static`` (hashing it each call costs 0.5 ms, a
+    third of a window batch's call), with what the key reads of the process each call."""
+    import jax
+
+    leaves, tree = jax.tree.flatten(args)
+    try:
+        quick = (name, static, tree, tuple((tuple(x.shape), str(x.dtype)) for x in leaves),
+                 jax.config.jax_enable_x64, str(jax.config.jax_default_matmul_precision), jax.default_backend())
+        known = _keys.get(quick)
+    except TypeError:  # an unhashable static: the full key every call
+        return _key(name, static, args)
+    if known is None:
+        known = _key(name, static, args)
+        with _lock:
+            if len(_keys) >= 64 * MEMORY_SLOTS:
+                _keys.clear()
+            _keys[quick] = known
+    return known
+
+
+_keys: dict = {}
 
 
 def _key(name: str, static, args) -> str:

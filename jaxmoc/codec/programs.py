@@ -26,7 +26,7 @@ import numpy as np
 
 from .. import quaternions as quat
 from ..kinematics import Kinematics
-from ..pyramid import ROTATION_SPACES, span_rows, synthesize_rows
+from ..pyramid import ROTATION_SPACES, Pyramid, level_sizes, span_rows, synthesize, synthesize_rows
 from ..skeleton import Skeleton
 
 __all__ = ["MIN_BUCKET", "length_bucket", "Structure", "TrackStore", "decode_windows", "decode_rows",
@@ -198,8 +198,6 @@ def _reduced(clip, levels: int) -> tuple[list, tuple]:
     """``(coarse, details)`` of a clip with its pyramid cut to ``levels``: per group, the coarsest
     samples ``(B, n, 3)`` float32 of level ``levels`` (synthesized in float64 from the stored
     coarser levels where the clip has more) and its finest ``levels`` detail levels."""
-    from ..pyramid import Pyramid, level_sizes, synthesize
-
     drop = clip.layout.levels - levels
     if drop <= 0:
         return [np.asarray(c, np.float32) for c in clip.coarse], clip.details
@@ -354,16 +352,8 @@ def run(store: TrackStore, clips, starts, window: int, positions: bool = False, 
         c, s = np.pad(c, (0, size - len(c))), np.pad(s, (0, size - len(s)))
         gathered = gather_rows(store.arrays, store.rows, store.lengths, c, s, window, store.structure.levels)
         lengths = store.lengths[c]
-        # what jaxmoc.cache.executable's key reads of the process, too (a process may change them)
-        key = (store.structure, window, positions, size, jax.config.jax_enable_x64,
-               str(jax.config.jax_default_matmul_precision), jax.default_backend())
-        if (fn := _called.get(key)) is None:
-            signature = jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), (gathered, lengths, s))
-            fn = program(store.structure, signature, window, positions)
-            if len(_called) >= CALLED_SLOTS:  # the oldest first, as jaxmoc.cache keeps its executables
-                _called.pop(next(iter(_called)))
-            _called[key] = fn
-        part = fn(gathered, lengths, s)
+        signature = jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), (gathered, lengths, s))
+        part = program(store.structure, signature, window, positions)(gathered, lengths, s)
         if count <= size:  # one call: one copy (writable NumPy arrays, as a user expects)
             return {name: np.asarray(value)[:count].copy() for name, value in part.items()}
         for name, value in part.items():
@@ -374,12 +364,6 @@ def run(store: TrackStore, clips, starts, window: int, positions: bool = False, 
         at += size
     return out
 
-
-#: The program of each (structure, window, positions, call size, process settings) :func:`run` has
-#: called, so that a call does not recompute the executable store's key (0.5 ms; see
-#: :func:`jaxmoc.cache.executable`), at most :data:`CALLED_SLOTS` of them.
-_called: dict = {}
-CALLED_SLOTS = 32
 
 
 def frame_range(stored, start: int, stop: int) -> dict:
@@ -404,9 +388,9 @@ def tiled(store: TrackStore, clips, starts, length: int, positions: bool = False
     span = -(-int(length) // TILE) * TILE
     out = {}
     for name, value in decoded.items():
-        whole = out[name] = np.zeros((len(clips), span) + value.shape[2:], value.dtype)
-        whole.reshape((len(clips), span // TILE, TILE) + value.shape[2:])[rows, index] = value
-        out[name] = whole[:, :length]
+        whole = np.zeros((len(clips), span // TILE, TILE) + value.shape[2:], value.dtype)
+        whole[rows, index] = value
+        out[name] = whole.reshape((len(clips), span) + value.shape[2:])[:, :length]
     return out
 
 
