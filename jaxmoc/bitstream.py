@@ -280,33 +280,47 @@ def decode_varints(data: bytes, count: int, path=None, offset: int = 0) -> np.nd
             raise JmocFormatError(path, offset, f"{n} bytes left over after 0 integers")
         return np.zeros(0, np.int64)
     # Vectorized: a varint ends at each byte below 0x80; byte k of a varint carries bits 7k..7k+6.
+    # Few passes over the stream and few temporaries: each is a fresh allocation of its size.
     raw = np.frombuffer(data, np.uint8)
     ends = np.flatnonzero(raw < 0x80)
-    starts = np.concatenate([[0], ends[:-1] + 1])
-    lengths = ends - starts + 1
-    long = np.flatnonzero(lengths[:count] > 10) if len(ends) else np.zeros(0, int)
-    tenth_big = np.flatnonzero((lengths[:count] == 10) & (raw[np.minimum(ends[:count], n - 1)] > 1)) if len(ends) else long
-    bad = min([int(x) for x in (long[:1].tolist() + tenth_big[:1].tolist())], default=None)
-    if len(ends) < count:
+    head = ends[:count]
+    lengths = np.diff(head, prepend=-1)  # bytes of each of the first `count` varints
+    longest = int(lengths.max()) if len(head) else 0
+    bad = None
+    if longest >= 10:  # more than 10 bytes, or a 10th byte above 1: over 64 bits
+        over = (lengths > 10) | ((lengths == 10) & (raw[head] > 1))
+        bad = int(np.argmax(over)) if over.any() else None
+
+    def start_of(i: int) -> int:
+        return int(ends[i - 1]) + 1 if i else 0
+
+    if len(ends) < count and bad is None:
+        # the values before run correctly; the next one runs past the end (or is over 64 bits first)
         first_missing = len(ends)
-        if bad is None or bad >= first_missing:
-            # the values before run correctly; the next one runs past the end (or is over 64 bits first)
-            start = int(starts[first_missing]) if first_missing < len(starts) else (int(ends[-1]) + 1 if len(ends) else 0)
-            if n - start > 10 or (n - start == 10 and raw[start + 9] > 1):
-                raise JmocFormatError(path, offset + start + min(9, n - start - 1), f"malformed integer "
-                                      f"{first_missing} in stream: more than 64 bits (it starts at byte {offset + start})")
-            raise JmocFormatError(path, offset + n, f"integer stream ends inside value {first_missing} of {count} "
-                                  f"(it starts at byte {offset + start})")
+        start = start_of(first_missing)
+        if n - start > 10 or (n - start == 10 and raw[start + 9] > 1):
+            raise JmocFormatError(path, offset + start + min(9, n - start - 1), f"malformed integer "
+                                  f"{first_missing} in stream: more than 64 bits (it starts at byte {offset + start})")
+        raise JmocFormatError(path, offset + n, f"integer stream ends inside value {first_missing} of {count} "
+                              f"(it starts at byte {offset + start})")
     if bad is not None:
-        start = int(starts[bad])
+        start = start_of(bad)
         raise JmocFormatError(path, offset + start + 9, f"malformed integer {bad} in stream: more than 64 bits "
                               f"(it starts at byte {offset + start})")
-    stop = int(ends[count - 1]) + 1
+    stop = int(head[-1]) + 1
     if stop != n:
         raise JmocFormatError(path, offset + stop, f"{n - stop} bytes left over after {count} integers")
-    used = raw[:stop].astype(np.uint64)
-    shifts = (np.arange(stop) - np.repeat(starts[:count], lengths[:count])).astype(np.uint64) * np.uint64(7)
-    parts = (used & np.uint64(0x7F)) << shifts
-    x = np.bitwise_or.reduceat(parts, starts[:count])
-    out = ((x >> np.uint64(1)) ^ (np.uint64(0) - (x & np.uint64(1)))).view(np.int64)
-    return out
+    # Most codes are one byte: start from every varint's last byte (its highest 7 bits) and shift
+    # in the earlier bytes of the few longer ones, one byte position at a time. Signed 64-bit
+    # arithmetic (several times faster in NumPy than unsigned) holds every varint of up to 9 bytes.
+    kind = np.uint64 if longest == 10 else np.int64
+    seven, low, one = kind(7), kind(0x7F), kind(1)
+    x = raw[head].astype(kind)
+    if longest > 1:
+        longer = np.flatnonzero(lengths > 1)
+        long_ends, long_lengths, acc = head[longer], lengths[longer], x[longer]
+        for back in range(1, longest):
+            has = long_lengths > back
+            acc[has] = (acc[has] << seven) | (raw[long_ends[has] - back].astype(kind) & low)
+        x[longer] = acc
+    return ((x >> one) ^ (kind(0) - (x & one))).view(np.int64)

@@ -25,7 +25,7 @@ import threading
 from pathlib import Path
 from typing import Callable
 
-__all__ = ["enable_compilation_cache", "cache_dir", "executable", "executable_store", "ExecutableStats"]
+__all__ = ["enable_compilation_cache", "cache_dir", "executable", "executable_store", "ExecutableStats", "in_chunks"]
 
 MAGIC = b"JMXPROG1"
 _DIGEST = 32
@@ -243,3 +243,21 @@ def _save(key: str, program) -> None:
         atomic_write(_path(key), MAGIC + hashlib.sha256(payload).digest() + payload, force=True)
     except (OSError, JaxmocError):
         pass
+
+
+def in_chunks(fn: Callable, arrays, chunk: int) -> list:
+    """``fn(*parts)`` on fixed-size chunks of the arrays' leading axis (NumPy; None stays None),
+    the last padded by repeating its last row, so that one program serves every length; returns
+    ``fn``'s outputs (a sequence of arrays), cut to the length and concatenated (NumPy)."""
+    import numpy as np
+
+    n = next(a for a in arrays if a is not None).shape[0]
+    outputs = []
+    for start in range(0, n, chunk):
+        stop = min(start + chunk, n)
+        pad = chunk - (stop - start)
+        part = [None if a is None else np.concatenate([a[start:stop], np.repeat(a[stop - 1 : stop], pad, 0)])
+                if pad else (None if a is None else a[start:stop]) for a in arrays]
+        out = fn(*part)
+        outputs.append([np.asarray(o)[: stop - start] for o in out])
+    return [np.concatenate(parts) for parts in zip(*outputs)]

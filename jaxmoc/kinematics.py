@@ -112,11 +112,21 @@ def global_positions(kinematics: Kinematics, root_positions, rotations, translat
     return kinematics.positions(root_positions, rotations, translations)
 
 
-def motion_global_positions(motion: Motion, dtype=jnp.float32) -> jax.Array:
-    """``(T, M, 3)`` global positions of every joint and End Site of a motion, file units."""
+#: Frames per FK call of :func:`motion_global_positions`: one program per skeleton structure (and
+#: dtype), whatever the clip's length. Compiled per length, FK took 1.4 s for each clip of a
+#: folder of short clips (2-core CPU); 512 frames of 31 joints take about a millisecond.
+FK_CHUNK = 512
+
+
+def motion_global_positions(motion: Motion, dtype=jnp.float32) -> np.ndarray:
+    """``(T, M, 3)`` global positions of every joint and End Site of a motion, file units (NumPy,
+    ``dtype``), by the jitted FK in chunks of :data:`FK_CHUNK` frames."""
+    from .cache import in_chunks
+
     kin = Kinematics.from_skeleton(motion.skeleton, dtype)
-    tr = None if motion.joint_translations is None else jnp.asarray(motion.joint_translations, dtype)
-    return global_positions(kin, jnp.asarray(motion.root_positions, dtype), jnp.asarray(motion.rotations, dtype), tr)
+    tr = None if motion.joint_translations is None else np.asarray(motion.joint_translations, dtype)
+    arrays = [np.asarray(motion.root_positions, dtype), np.asarray(motion.rotations, dtype), tr]
+    return in_chunks(lambda *part: (global_positions(kin, *part),), arrays, FK_CHUNK)[0]
 
 
 def reference_positions(motion: Motion) -> np.ndarray:

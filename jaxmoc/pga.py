@@ -25,25 +25,30 @@ from . import quaternions as quat
 from .errors import InvalidMotionError
 from .skeleton import Motion
 
-__all__ = ["PoseModel", "intrinsic_mean", "tangent_vectors", "fit_pga", "tangent_moments", "MOMENT_CHUNK"]
+__all__ = ["PoseModel", "intrinsic_mean", "tangent_vectors", "fit_pga", "fit_pga_padded", "tangent_moments", "MOMENT_CHUNK"]
 
 Form = Literal["product", "sum"]
 
 
 @jax.jit
-def intrinsic_mean(rotations: jax.Array, tolerance: float = 1e-6, max_iterations: int = 50) -> jax.Array:
+def intrinsic_mean(rotations: jax.Array, tolerance: float = 1e-6, max_iterations: int = 50,
+                   weights: jax.Array | None = None) -> jax.Array:
     """Karcher mean per joint of ``(T, n, 4)`` rotations -> ``(n, 4)``.
 
     Starts from the sign-aligned chordal mean and iterates ``mu <- mu exp(mean_t log(mu^-1 q_t))``
     until the largest step is below ``tolerance`` radians or ``max_iterations`` is reached. Sign
     flips (``q`` vs ``-q``) in the input do not matter: ``log`` takes the ``w >= 0`` hemisphere.
+    ``weights`` ``(T,)`` (default all 1) weight the frames: weight 0 leaves a frame out, so that
+    clips padded to one length share one program.
     """
+    w = jnp.ones(rotations.shape[:1], rotations.dtype) if weights is None else weights
+    total = jnp.sum(w)
     aligned = jnp.where(jnp.sum(rotations * rotations[:1], -1, keepdims=True) < 0, -rotations, rotations)
-    mu0 = quat.normalize(jnp.sum(aligned, axis=0))
+    mu0 = quat.normalize(jnp.sum(w[:, None, None] * aligned, axis=0))
 
     def step(state):
         mu, _, i = state
-        delta = jnp.mean(quat.rminus(rotations, mu), axis=0)
+        delta = jnp.sum(w[:, None, None] * quat.rminus(rotations, mu), axis=0) / total
         return quat.rplus(mu, delta), jnp.max(jnp.abs(delta)), i + 1
 
     def keep_going(state):
@@ -60,15 +65,29 @@ def tangent_vectors(mean: jax.Array, rotations: jax.Array) -> jax.Array:
 
 
 @jax.jit
-def fit_pga(rotations: jax.Array):
-    """Mean ``(n, 4)``, eigenvectors ``(3n, n, 3)`` (descending) and eigenvalues ``(3n,)`` of PGA."""
-    mean = intrinsic_mean(rotations)
+def fit_pga(rotations: jax.Array, weights: jax.Array | None = None):
+    """Mean ``(n, 4)``, eigenvectors ``(3n, n, 3)`` (descending) and eigenvalues ``(3n,)`` of PGA
+    of ``(T, n, 4)`` rotations (``weights`` ``(T,)``: see :func:`intrinsic_mean`)."""
+    w = jnp.ones(rotations.shape[:1], rotations.dtype) if weights is None else weights
+    mean = intrinsic_mean(rotations, weights=w)
     u = tangent_vectors(mean, rotations).reshape(rotations.shape[0], -1)
     # Second moment about zero, not the covariance: the mean is already the origin of the tangent space.
-    moment = u.T @ u / u.shape[0]
+    moment = (u * w[:, None]).T @ u / jnp.sum(w)
     values, vectors = jnp.linalg.eigh(moment)
     values, vectors = values[::-1], vectors[:, ::-1]
     return mean, vectors.T.reshape(-1, rotations.shape[1], 3), jnp.maximum(values, 0.0)
+
+
+def fit_pga_padded(rotations) -> tuple:
+    """:func:`fit_pga` of ``(T, n, 4)`` NumPy rotations padded to a power of two of frames (at
+    least 64; the padding weighs 0), so that clips of every length share a few programs: compiled
+    per length, the fit took 0.47 s for each clip of a folder of short clips (2-core CPU)."""
+    rotations = np.asarray(rotations, np.float32)
+    frames = rotations.shape[0]
+    bucket = max(64, 1 << max(frames - 1, 0).bit_length())
+    padded = np.concatenate([rotations, np.repeat(rotations[-1:], bucket - frames, axis=0)])
+    weights = (np.arange(bucket) < frames).astype(np.float32)
+    return fit_pga(jnp.asarray(padded), jnp.asarray(weights))
 
 
 #: Frames per call in :func:`tangent_moments`: one compiled shape per joint count, whatever the
@@ -159,7 +178,7 @@ class PoseModel(eqx.Module):
             raise InvalidMotionError(f"expected (T >= 1, n >= 1, 4) rotations, got {rotations.shape}")
         if not np.all(np.isfinite(rotations)):
             raise InvalidMotionError("rotations contain NaN or infinite values; clean the clip before fitting")
-        mean, vectors, values = fit_pga(jnp.asarray(quat.normalize(rotations), jnp.float32))
+        mean, vectors, values = fit_pga_padded(quat.normalize(rotations))
         full = values.shape[0]
         if variance is not None:
             if not 0.0 < variance <= 1.0:

@@ -28,10 +28,13 @@ FIRST = ["test_research.py", "03_research", "test_bounded.py", "test_batch.py", 
          "test_rate.py", "test_cli.py"]
 #: Test files that run on one worker, by group name (they share in-memory executables). The
 #: research notebook runs after the research tests on their worker, so that it finds their
-#: gradient program compiled (it took 108 s cold beside them, and 112 s after them: what it
-#: spends is not that compile, and is not explained yet).
+#: gradient program in the executable store (with only the compilation cache warm, its first
+#: call spent 13 s tracing the solve and its adjoint).
 SHARED_WORKER = {"test_codec.py": "codec", "test_api.py": "codec", "test_rate.py": "codec",
-                 "test_research.py": "research", "03_research": "research"}
+                 "test_research.py": "research", "03_research": "research",
+                 # the batch tests encode the walk and the run as the bounded families do, and decode the
+                 # version-1 PGA/IK fixture: on one worker they find those programs in memory
+                 "test_bounded.py": "bounded", "test_batch.py": "bounded"}
 
 
 def pytest_collection_modifyitems(config, items):

@@ -104,3 +104,22 @@ def test_gradient_steps_lower_the_decoded_distortion(walk):
     # the trained model is what a file carries: quantized to the codec's model step, nothing else
     stored = read(encode(motion, SETTINGS, full_model=trained).data)
     assert np.max(np.abs(np.asarray(stored.model.geodesics) - np.asarray(trained.geodesics))) <= SETTINGS.model_step / 2 + 1e-6
+
+
+def test_a_process_finds_the_gradient_program_stored_and_computes_the_same(walk, monkeypatch):
+    """The gradient's executable is stored (jaxmoc.cache): a process without it in memory loads it
+    instead of tracing the solve and its adjoint again, and gets the same numbers, bit for bit."""
+    import collections
+
+    from jaxmoc import cache
+
+    _, model, problem, t, _, _, _ = walk
+    params = research.parameters_of(model)
+    before = research.distortion_and_gradient(params, model, problem, t)
+    monkeypatch.setattr(cache, "_memory", collections.OrderedDict())  # what a new process has in memory
+    built, loaded = cache.ExecutableStats.built, cache.ExecutableStats.loaded
+    again = research.distortion_and_gradient(params, model, problem, t)
+    assert (cache.ExecutableStats.built, cache.ExecutableStats.loaded) == (built, loaded + 1)
+    for a, b in zip(jax.tree.leaves(before), jax.tree.leaves(again), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert jax.tree.structure(before) == jax.tree.structure(again)

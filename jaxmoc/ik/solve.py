@@ -34,7 +34,7 @@ import lineax as lx
 import optimistix as optx
 from jax.custom_derivatives import SymbolicZero
 
-from ..cache import executable
+from ..cache import executable, in_chunks
 from ..kinematics import Kinematics
 from ..pga import PoseModel
 from .start import CoarseToFine, ColdStart, GivenStart, StartStrategy
@@ -366,20 +366,6 @@ def _is_traced(tree) -> bool:
     return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(tree))
 
 
-def _chunked(fn, arrays, chunk):
-    """Apply ``fn`` to fixed-size chunks of the leading axis (NumPy), padding the last by repetition."""
-    n = arrays[0].shape[0]
-    outputs = []
-    for start in range(0, n, chunk):
-        stop = min(start + chunk, n)
-        pad = chunk - (stop - start)
-        part = [None if a is None else np.concatenate([a[start:stop], np.repeat(a[stop - 1 : stop], pad, 0)])
-                if pad else (None if a is None else a[start:stop]) for a in arrays]
-        out = fn(*part)
-        outputs.append([o[: stop - start] for o in out])
-    return [np.concatenate(parts) for parts in zip(*outputs)]
-
-
 def solve_ik(
     model: PoseModel,
     kinematics: Kinematics,
@@ -471,7 +457,7 @@ def _solve_ik(model, kinematics, end_points, root_positions, root_rotations, tar
         """The chunked solve of every frame, or of the frames ``frames`` indexes: NumPy ``(t, status, steps)``."""
         pick = (lambda a: a) if frames is None else (lambda a: None if a is None else a[frames])
         budget = np.full((chunk,), max_steps, np.int32)
-        return _chunked(lambda *a: run("ik.solve_frames", solve_chunk, (solver,), budget, *a),
+        return in_chunks(lambda *a: run("ik.solve_frames", solve_chunk, (solver,), budget, *a),
                         [np.asarray(start, F), pick(root_positions), pick(root_rotations), pick(targets),
                          pick(translations)], chunk)
 
@@ -485,7 +471,7 @@ def _solve_ik(model, kinematics, end_points, root_positions, root_rotations, tar
             break
         t[again], status[again], n_again = solve(options.refine_steps, t[again], again)
         steps[again] += n_again
-    rotations, rms = _chunked(lambda *a: run("ik.finish", _finish, (), *a),  # the solver plays no part
+    rotations, rms = in_chunks(lambda *a: run("ik.finish", _finish, (), *a),  # the solver plays no part
                               [t, root_positions, root_rotations, targets, translations], chunk)
     return IKResult(t, rotations, status, rms, steps)
 
