@@ -252,6 +252,8 @@ def in_chunks(fn: Callable, arrays, chunk: int) -> list:
     import numpy as np
 
     n = next(a for a in arrays if a is not None).shape[0]
+    if n == 0:
+        raise ValueError("in_chunks needs at least one row")
     outputs = []
     for start in range(0, n, chunk):
         stop = min(start + chunk, n)

@@ -80,11 +80,13 @@ def fit_pga(rotations: jax.Array, weights: jax.Array | None = None):
 
 def fit_pga_padded(rotations) -> tuple:
     """:func:`fit_pga` of ``(T, n, 4)`` NumPy rotations padded to a power of two of frames (at
-    least 64; the padding weighs 0), so that clips of every length share a few programs: compiled
+    least 64; past 2^14 frames a multiple of 4096; the padding weighs 0), so that clips of every
+    length share a few programs: compiled
     per length, the fit took 0.47 s for each clip of a folder of short clips (2-core CPU)."""
     rotations = np.asarray(rotations, np.float32)
     frames = rotations.shape[0]
-    bucket = max(64, 1 << max(frames - 1, 0).bit_length())
+    # powers of two up to 2^14 frames, then multiples of 4096 (at most a quarter more memory)
+    bucket = max(64, 1 << max(frames - 1, 0).bit_length()) if frames <= 2**14 else -(-frames // 4096) * 4096
     padded = np.concatenate([rotations, np.repeat(rotations[-1:], bucket - frames, axis=0)])
     weights = (np.arange(bucket) < frames).astype(np.float32)
     return fit_pga(jnp.asarray(padded), jnp.asarray(weights))

@@ -215,6 +215,15 @@ def distortion_and_gradient(params: ModelParameters, model: PoseModel, problem: 
     return _distortion_and_gradient((params, problem), model, t0, options)
 
 
+def _value_and_gradient(inputs, model, t0, options):
+    return eqx.filter_value_and_grad(_loss, has_aux=True)(inputs, model, t0, options)
+
+
+#: under a caller's jit, vmap or grad: traced as part of their program (an exported program has no
+#: batching rule, and one loaded from the store no derivative)
+_traced_value_and_gradient = eqx.filter_jit(_value_and_gradient)
+
+
 def _distortion_and_gradient(inputs, model, t0, options):
     """:func:`distortion_and_gradient` as one stored executable per shape (see
     :func:`jaxmoc.cache.executable`): tracing it takes about 13 s (an optimistix solve and its
@@ -224,23 +233,22 @@ def _distortion_and_gradient(inputs, model, t0, options):
 
     arrays, static = eqx.partition((inputs, model, t0), eqx.is_array)
     leaves, tree = jax.tree.flatten(arrays)
+    if any(isinstance(x, jax.core.Tracer) for x in leaves):
+        return _traced_value_and_gradient(inputs, model, t0, options)
     # the result's structure: the value and aux, and a gradient shaped like the inputs with None
     # wherever eqx.filter_value_and_grad gives none (leaves that are not floating arrays)
     gradients = jax.tree.map(lambda x: x if eqx.is_inexact_array(x) else None, inputs)
     result_tree = jax.tree.structure(((0.0, (0.0, 0.0)), gradients))
 
     def run(leaves):
-        inputs_, model_, t0_ = eqx.combine(jax.tree.unflatten(tree, leaves), static)
-        return jax.tree.leaves(eqx.filter_value_and_grad(_loss, has_aux=True)(inputs_, model_, t0_, options))
+        return jax.tree.leaves(_value_and_gradient(*eqx.combine(jax.tree.unflatten(tree, leaves), static), options))
 
     compiled = executable("research.distortion_and_gradient", run, (leaves,),
                           static=(str(tree), repr(jax.tree.leaves(static)), repr(options)))
-    if not any(isinstance(x, jax.core.Tracer) for x in leaves):
-        # as NumPy, every call matches the program's one signature: JAX arrays from another
-        # program's output carry their own placement, and each new one compiled the program again
-        # (tens of seconds with a cold cache)
-        leaves = [np.asarray(x) for x in leaves]
-    return jax.tree.unflatten(result_tree, compiled(leaves))
+    # as NumPy, every call matches the program's one signature: JAX arrays from another program's
+    # output carry their own placement, and each new one compiled the program again (tens of
+    # seconds with a cold cache)
+    return jax.tree.unflatten(result_tree, compiled([np.asarray(x) for x in leaves]))
 
 
 def start_coordinates(model: PoseModel, rotations, frames=None) -> jax.Array:

@@ -139,8 +139,7 @@ def test_a_step_budget_takes_exactly_the_steps_of_a_static_max_steps(setup):
         return jax.vmap(one)(t0, p, q, x)
 
     t_ref, converged_ref, steps_ref = static_thirty(*args)
-    # every budget below is a (n,) array: one executable serves the uniform and the mixed budgets
-    t30, status30, steps30 = solve_frames(residual, solver, jnp.full(n, 30, jnp.int32), *args)
+    t30, status30, steps30 = solve_frames(residual, solver, jnp.int32(30), *args)
     np.testing.assert_array_equal(np.asarray(t30), np.asarray(t_ref))
     np.testing.assert_array_equal(np.asarray(steps30), np.asarray(steps_ref))
     np.testing.assert_array_equal(np.asarray(status30) == CONVERGED, np.asarray(converged_ref))
@@ -149,6 +148,7 @@ def test_a_step_budget_takes_exactly_the_steps_of_a_static_max_steps(setup):
     budgets = np.resize(np.array([1, 3, 20, 30], np.int32), n)
     t_mixed, status_mixed, steps_mixed = map(np.asarray, solve_frames(residual, solver, jnp.asarray(budgets), *args))
     for b in (1, 3, 20, 30):
+        # a (n,) array like the mixed budgets: the same executable
         t_b, status_b, steps_b = map(np.asarray, solve_frames(residual, solver, jnp.full(n, b, jnp.int32), *args))
         rows = budgets == b
         np.testing.assert_array_equal(t_mixed[rows], t_b[rows])

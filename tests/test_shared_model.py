@@ -65,7 +65,7 @@ def test_tangent_moments_add_up_over_chunks(clips):
     halves = [tangent_moments(mean, part) for part in (rotations[:300], rotations[300:])]
     assert whole[2] == halves[0][2] + halves[1][2] == len(rotations)
     # the first moments are sums of tangent vectors about their own mean: near 0, where the float32
-    # rounding of each frame's term (under a radian) is what is left, and it depends on the chunking
+    # rounding of each frame's term (under a radian) is what is left, and it depends on how the frames are split
     np.testing.assert_allclose(whole[0], halves[0][0] + halves[1][0], rtol=1e-6,
                                atol=len(rotations) * np.finfo(np.float32).eps)
     np.testing.assert_allclose(whole[1], halves[0][1] + halves[1][1], rtol=1e-6, atol=1e-6)
