@@ -15,7 +15,7 @@ import numpy as np
 from . import quaternions as quat
 from .skeleton import Motion, Skeleton, tree_depths
 
-__all__ = ["Kinematics", "global_positions", "motion_global_positions", "reference_positions"]
+__all__ = ["Kinematics", "global_positions", "clip_positions", "motion_global_positions", "reference_positions"]
 
 
 class Kinematics(eqx.Module):
@@ -121,12 +121,18 @@ FK_CHUNK = 512
 def motion_global_positions(motion: Motion, dtype=jnp.float32) -> np.ndarray:
     """``(T, M, 3)`` global positions of every joint and End Site of a motion, file units (NumPy,
     ``dtype``), by the jitted FK in chunks of :data:`FK_CHUNK` frames."""
+    kin = Kinematics.from_skeleton(motion.skeleton, dtype)
+    return clip_positions(kin, motion.root_positions, motion.rotations, motion.joint_translations, dtype)
+
+
+def clip_positions(kinematics: Kinematics, root_positions, rotations, translations=None, dtype=jnp.float32) -> np.ndarray:
+    """:func:`global_positions` of a whole clip (``(T, 3), (T, J, 4)`` and optional ``(T, J, 3)``
+    -> ``(T, M, 3)``, NumPy) in chunks of :data:`FK_CHUNK` frames: one program whatever ``T``."""
     from .cache import in_chunks
 
-    kin = Kinematics.from_skeleton(motion.skeleton, dtype)
-    tr = None if motion.joint_translations is None else np.asarray(motion.joint_translations, dtype)
-    arrays = [np.asarray(motion.root_positions, dtype), np.asarray(motion.rotations, dtype), tr]
-    return in_chunks(lambda *part: (global_positions(kin, *part),), arrays, FK_CHUNK)[0]
+    arrays = [np.asarray(root_positions, dtype), np.asarray(rotations, dtype),
+              None if translations is None else np.asarray(translations, dtype)]
+    return in_chunks(lambda *part: (global_positions(kinematics, *part),), arrays, FK_CHUNK)[0]
 
 
 def reference_positions(motion: Motion) -> np.ndarray:

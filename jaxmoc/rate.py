@@ -295,7 +295,7 @@ def _k_candidates(motion: Motion, positions: np.ndarray, n_dof: int, target: flo
         return ks
     import jax.numpy as jnp
 
-    from .kinematics import Kinematics, global_positions
+    from .kinematics import Kinematics, clip_positions
 
     full = PoseModel.fit(motion) if model is None else model
     joints = list(full.joints)
@@ -304,8 +304,7 @@ def _k_candidates(motion: Motion, positions: np.ndarray, n_dof: int, target: flo
     for i, k in enumerate(ks):
         model = full.truncate(k)
         projected = rotations.at[:, joints].set(model.project(rotations[:, joints]))
-        d = metrics.distortion(positions, np.asarray(global_positions(kin, jnp.asarray(motion.root_positions, jnp.float32),
-                                                                    projected)))
+        d = metrics.distortion(positions, clip_positions(kin, motion.root_positions, projected))
         if d <= 1.3 * target:
             return ks[i:]
     return ks[-1:]
