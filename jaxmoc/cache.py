@@ -25,7 +25,7 @@ import threading
 from pathlib import Path
 from typing import Callable
 
-__all__ = ["enable_compilation_cache", "cache_dir", "executable", "executable_store", "ExecutableStats", "in_chunks"]
+__all__ = ["enable_compilation_cache", "cache_dir", "executable", "executable_store", "ExecutableStats", "in_chunks", "length_bucket"]
 
 MAGIC = b"JMXPROG1"
 _DIGEST = 32
@@ -263,3 +263,9 @@ def in_chunks(fn: Callable, arrays, chunk: int) -> list:
         out = fn(*part)
         outputs.append([np.asarray(o)[: stop - start] for o in out])
     return [np.concatenate(parts) for parts in zip(*outputs)]
+
+
+def length_bucket(frames: int, smallest: int) -> int:
+    """The power of two (at least ``smallest``) that ``frames`` rows are padded to, so that a few
+    programs serve every length."""
+    return max(smallest, 1 << max(int(frames) - 1, 0).bit_length())

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import quaternions as quat
+from .cache import length_bucket
 from .errors import InvalidMotionError
 from .skeleton import Motion
 
@@ -86,7 +87,7 @@ def fit_pga_padded(rotations) -> tuple:
     rotations = np.asarray(rotations, np.float32)
     frames = rotations.shape[0]
     # powers of two up to 2^14 frames, then multiples of 4096 (at most a quarter more memory)
-    bucket = max(64, 1 << max(frames - 1, 0).bit_length()) if frames <= 2**14 else -(-frames // 4096) * 4096
+    bucket = length_bucket(frames, 64) if frames <= 2**14 else -(-frames // 4096) * 4096
     padded = np.concatenate([rotations, np.repeat(rotations[-1:], bucket - frames, axis=0)])
     weights = (np.arange(bucket) < frames).astype(np.float32)
     return fit_pga(jnp.asarray(padded), jnp.asarray(weights))

@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import cache
 from .. import quaternions as quat
 from ..kinematics import Kinematics
 from ..pyramid import ROTATION_SPACES, Pyramid, level_sizes, span_rows, synthesize, synthesize_rows
@@ -38,7 +39,7 @@ MIN_BUCKET = 16
 
 def length_bucket(frames: int, smallest: int = MIN_BUCKET) -> int:
     """The power of two (at least ``smallest``) a clip of ``frames`` or a window is padded to."""
-    return max(smallest, 1 << max(int(frames) - 1, 0).bit_length())
+    return cache.length_bucket(frames, smallest)
 
 
 def _projection(skeleton: Skeleton):

@@ -34,7 +34,7 @@ import lineax as lx
 import optimistix as optx
 from jax.custom_derivatives import SymbolicZero
 
-from ..cache import executable, in_chunks
+from ..cache import executable, in_chunks, length_bucket
 from ..kinematics import Kinematics
 from ..pga import PoseModel
 from .start import CoarseToFine, ColdStart, GivenStart, StartStrategy
@@ -442,7 +442,7 @@ def _solve_ik(model, kinematics, end_points, root_positions, root_rotations, tar
     solver = options.solver()
     # One executable per chunk size serves every stage (the step budget is an argument): tracing an
     # optimistix solve costs seconds, and the persistent compilation cache cannot skip it.
-    chunk = min(options.chunk, _bucket(n))
+    chunk = min(options.chunk, length_bucket(n, 64))  # powers of two: a short clip does not compile a 512-frame solve
     compiled = {}
 
     def run(name, body, static, *arrays):
@@ -474,8 +474,3 @@ def _solve_ik(model, kinematics, end_points, root_positions, root_rotations, tar
     rotations, rms = in_chunks(lambda *a: run("ik.finish", _finish, (), *a),  # the solver plays no part
                               [t, root_positions, root_rotations, targets, translations], chunk)
     return IKResult(t, rotations, status, rms, steps)
-
-
-def _bucket(n: int) -> int:
-    """Chunk sizes come in powers of two from 64, so short clips do not compile a 512-frame solve."""
-    return max(64, 1 << max(0, math.ceil(math.log2(max(n, 1)))))
