@@ -47,14 +47,26 @@ MAX_SECTION_BYTES = 1 << 28
 #: claiming more is a decompression bomb, refused before anything is inflated.
 MAX_EXPANSION = 20_000
 MIN_EXPANSION_CAP = 1 << 20
-_LZMA_FILTERS = [{"id": lzma.FILTER_LZMA2, "preset": 9 | lzma.PRESET_EXTREME}]
+_LZMA_PRESET = 9 | lzma.PRESET_EXTREME
+#: What a reader decodes LZMA2 sections with: preset 9's 64 MiB dictionary, at least any writer's.
+_LZMA_FILTERS = [{"id": lzma.FILTER_LZMA2, "preset": _LZMA_PRESET}]
 _SECTION_HEADER = struct.Struct("<4sBII")
+
+
+def _lzma_filters_for(size: int) -> list[dict]:
+    """The writer's LZMA2 filters for a ``size``-byte payload: preset 9e with a dictionary no larger
+    than the payload (a power of two, at least 4 KiB, at most preset 9's 64 MiB). No match reaches
+    further back than the payload's start, so the stream decodes with :data:`_LZMA_FILTERS`; what
+    changes is time: setting up the 64 MiB dictionary's match finder took 50 ms a call, more
+    than compressing a clip's sections (measured: 0.1-26 ms a section with the same bytes out)."""
+    dictionary = min(max(4096, 1 << max(size - 1, 0).bit_length()), 1 << 26)
+    return [{"id": lzma.FILTER_LZMA2, "preset": _LZMA_PRESET, "dict_size": dictionary}]
 
 
 def _compressors():
     return {
         1: (lambda b: zlib.compress(b, 9), zlib.decompress),
-        2: (lambda b: lzma.compress(b, format=lzma.FORMAT_RAW, filters=_LZMA_FILTERS),
+        2: (lambda b: lzma.compress(b, format=lzma.FORMAT_RAW, filters=_lzma_filters_for(len(b))),
             lambda b: lzma.decompress(b, format=lzma.FORMAT_RAW, filters=_LZMA_FILTERS)),
         3: (lambda b: bz2.compress(b, 9), bz2.decompress),
     }
@@ -252,13 +264,19 @@ def encode_varints(values: np.ndarray) -> bytes:
     """Zigzag LEB128 bytes of an integer array (any shape; flattened in C order)."""
     v = np.asarray(values, np.int64).reshape(-1)
     z = ((v << 1) ^ (v >> 63)).astype(np.uint64)
-    out = bytearray()
-    for x in z.tolist():
-        while x >= 0x80:
-            out.append((x & 0x7F) | 0x80)
-            x >>= 7
-        out.append(x)
-    return bytes(out)
+    longest = max(1, -(-int(z.max() if len(z) else 0).bit_length() // 7))  # bytes of the longest value
+    lengths = np.ones(len(z), np.int64)
+    for i in range(1, longest):
+        lengths += z >> np.uint64(7 * i) > 0
+    starts = np.cumsum(lengths) - lengths
+    out = np.empty(int(lengths.sum()), np.uint8)
+    # byte position by byte position, not value by value: byte i of each value that long is its
+    # i-th 7-bit group, with the continuation bit where more follow
+    for i in range(longest):
+        at = np.flatnonzero(lengths > i) if i else slice(None)
+        group = ((z[at] >> np.uint64(7 * i)) & np.uint64(0x7F)).astype(np.uint8)
+        out[starts[at] + i] = group | ((lengths[at] > i + 1).astype(np.uint8) << 7)
+    return out.tobytes()
 
 
 def decode_varints(data: bytes, count: int, path=None, offset: int = 0) -> np.ndarray:

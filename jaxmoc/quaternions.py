@@ -20,6 +20,8 @@ round trip loses nothing to float32.
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -72,8 +74,23 @@ def multiply(p: jax.Array, q: jax.Array) -> jax.Array:
     return xp.stack(product(tuple(xp.moveaxis(p, -1, 0)), tuple(xp.moveaxis(q, -1, 0))), axis=-1)
 
 
+#: For each output component, the ``q`` component each of ``p``'s four multiplies, and its sign,
+#: in :func:`product`'s order of terms (so both give the same bits).
+_PRODUCT_Q = np.array([[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]])
+_PRODUCT_SIGN = np.array([[1.0, -1.0, -1.0, -1.0], [1.0, 1.0, 1.0, -1.0], [1.0, -1.0, 1.0, 1.0], [1.0, 1.0, -1.0, 1.0]])
+#: Up to this many quaternions, :func:`multiply` forms all 16 terms in three array operations
+#: instead of 28 (the error-bounded encoder multiplies a few frames at a time, thousands of times;
+#: measured 2-3 times faster there, slower on large arrays for the 4x temporaries).
+_FEW_QUATERNIONS = 512
+
+
 def _multiply_numpy(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    out = np.empty(np.broadcast_shapes(p.shape, q.shape), np.result_type(p, q))
+    shape = np.broadcast_shapes(p.shape, q.shape)
+    if math.prod(shape) <= 4 * _FEW_QUATERNIONS:
+        sign = _PRODUCT_SIGN.astype(np.result_type(p, q), copy=False)
+        terms = p[..., None, :] * q[..., _PRODUCT_Q] * sign  # (..., 4 components, 4 terms)
+        return ((terms[..., 0] + terms[..., 1]) + terms[..., 2]) + terms[..., 3]
+    out = np.empty(shape, np.result_type(p, q))
     for i, c in enumerate(product(tuple(p[..., i] for i in range(4)), tuple(q[..., i] for i in range(4)))):
         out[..., i] = c
     return out

@@ -116,6 +116,30 @@ def test_each_compression_method_unpacks(method):
     assert unpack(data, PATH) == {b"CODE": (payload, 21)}
 
 
+
+@settings(max_examples=40, deadline=None)
+@given(st.binary(max_size=20_000) | st.integers(0, 70_000).map(lambda n: bytes(range(7)) * (n // 7)))
+def test_lzma_sections_written_with_a_payload_sized_dictionary_decode_with_the_readers(payload):
+    from jaxmoc.bitstream import _lzma_filters_for
+
+    stored = lzma.compress(payload, format=lzma.FORMAT_RAW, filters=_lzma_filters_for(len(payload)))
+    assert lzma.decompress(stored, format=lzma.FORMAT_RAW, filters=LZMA_FILTERS) == payload
+
+
+def test_a_payload_sized_lzma_dictionary_writes_the_same_bytes_on_real_files():
+    """The writer's small dictionary is for speed only: on the bundled clips' text and a code
+    section's varints the stream is the one preset 9e's 64 MiB dictionary writes."""
+    import jaxmoc
+    from jaxmoc.bitstream import _lzma_filters_for
+
+    texts = [open(jaxmoc.sample_path(name), "rb").read() for name in ("walk", "run")]
+    rng = np.random.default_rng(0)
+    payloads = [t[:n] for t in texts for n in (3000, 40_000, 300_000)]
+    payloads.append(encode_varints(np.round(rng.laplace(0, 2.0, 50_000)).astype(np.int64)))
+    for payload in payloads:
+        small = lzma.compress(payload, format=lzma.FORMAT_RAW, filters=_lzma_filters_for(len(payload)))
+        assert small == lzma.compress(payload, format=lzma.FORMAT_RAW, filters=LZMA_FILTERS)
+
 # -- malformed containers ----------------------------------------------------------------------
 
 GOOD = container(section(b"META", b"{}"), section(b"CODE", b"\x00\x01"))

@@ -126,3 +126,18 @@ def test_euler_track_with_two_axes_is_exact_for_their_span():
     angles = np.stack([np.linspace(-3, 3, 200), np.linspace(1.4, -1.6, 200)], 1)
     q = quat.multiply(quat.axis_rotation(2, angles[:, 0]), quat.axis_rotation(0, angles[:, 1]))
     np.testing.assert_allclose(quat.euler_track(q, "ZX"), angles, atol=1e-9)
+
+
+@pytest.mark.parametrize("shape", [(4,), (7, 4), (3, 5, 4), (2000, 4), (600, 3, 4)])
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_numpy_multiply_gives_the_component_products_bits_at_every_size(shape, dtype):
+    """NumPy's ``multiply`` has a path for few quaternions and one for many: both are
+    :func:`quat.product` to the bit, in the inputs' dtype, broadcasting as NumPy does."""
+    rng = np.random.default_rng(len(shape))
+    p, q = rng.normal(size=shape).astype(dtype), rng.normal(size=shape).astype(dtype)
+    expected = np.stack(quat.product(tuple(p[..., i] for i in range(4)), tuple(q[..., i] for i in range(4))), -1)
+    out = quat.multiply(p, q)
+    assert out.dtype == dtype and np.array_equal(out, expected)
+    one = p[:1] if p.ndim > 1 else p  # broadcast against all of q
+    assert np.array_equal(quat.multiply(one, q), np.stack(quat.product(
+        tuple(one[..., i] for i in range(4)), tuple(q[..., i] for i in range(4))), -1))

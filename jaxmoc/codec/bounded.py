@@ -200,6 +200,22 @@ def stored_steps(steps) -> np.ndarray:
     return np.asarray([float(f"{x:.3g}") for x in np.atleast_1d(np.asarray(steps, np.float64))])
 
 
+@dataclasses.dataclass
+class _Coding:
+    """One closed-loop coding of every track group, level by level: ``current`` the decoded samples
+    so far, per group; the codes of the coarsest level and of each level done; and, while a level
+    is coded, its predictions and codes."""
+
+    current: list
+    detail_codes: list
+    coarse_codes: list
+    preds: list = dataclasses.field(default_factory=list)
+    codes: list = dataclasses.field(default_factory=list)
+
+    def copy(self) -> "_Coding":
+        return _Coding(list(self.current), [list(d) for d in self.detail_codes], self.coarse_codes)
+
+
 class _Tracks:
     """Every track of a motion in file order (the root position, each joint's rotation, animated
     translations), coded one at a time so that one track's step can change without the others."""
@@ -239,42 +255,64 @@ class _Tracks:
                       for b in range(count)]
         return coded
 
-    def code_within(self, steps: np.ndarray, passes: tuple[float, ...], depth: int, bound: float,
-                    reference: np.ndarray, skeleton: Skeleton, offsets: np.ndarray | None):
-        """:meth:`code_all`, then at the finest ``depth`` levels (coarse to fine, closed loop) codes
-        rounded toward zero at the frames where every point stays within ``bound`` (file units) of
-        ``reference`` ``(T, M, 3)``: fewer bits for the same promise (see :meth:`_round_toward_zero`).
-        ``offsets`` ``(J, 3)`` are the rest offsets when the file animates translations, else ``None``."""
+    def code_within(self, steps: np.ndarray, passes: tuple[float, ...], depths: tuple[int, ...], bound: float,
+                    reference: np.ndarray, skeleton: Skeleton, offsets: np.ndarray | None) -> dict:
+        """``{depth: coded}`` for each of ``depths``: :meth:`code_all`, then at the finest ``depth``
+        levels (coarse to fine, closed loop) codes rounded toward zero at the frames where every
+        point stays within ``bound`` (file units) of ``reference`` ``(T, M, 3)``: fewer bits for
+        the same promise (see :meth:`_round_toward_zero`). ``offsets`` ``(J, 3)`` are the rest
+        offsets when the file animates translations, else ``None``.
+
+        The depths are coded together: each frame's rounding depends on that frame alone, so one
+        level's frames of every depth that rounds it are rounded as one stack of frames (the same
+        decisions, a third of the calls for three depths: the calls, not the frames, cost here)."""
         steps = stored_steps(steps)
         n, levels = len(self.samples[0][0]), self.levels
         sizes = level_sizes(n, levels)
         groups = self._groups()
-        values, current, coarse_codes, detail_codes = [], [], [], [[] for _ in groups]
+        values, pristine = [], _Coding([], [[] for _ in groups], [])
         for first, count, space in groups:
             stacked = np.stack([self.samples[i][0] for i in range(first, first + count)], axis=1)  # (N, B, D)
             x = prepare(stacked, space)
             step = np.asarray(steps[first : first + count], np.float64)[:, None]
             codes, coarse = quantize_coarsest(x[:: 2**levels], space, step)
             values.append(x)
-            current.append(coarse)
-            coarse_codes.append(codes)
+            pristine.current.append(coarse)
+            pristine.coarse_codes.append(codes)
+        started: dict[int, _Coding] = {}  # the depths whose rounding has begun, each its own coding
         for level in range(levels - 1, -1, -1):
             frames = odd_frames(n, level)
             here = [(first, count, level_space(space, level)) for first, count, space in groups]  # this level's spaces
-            preds = [predict(space, c, len(frames)) for c, (_, _, space) in zip(current, here)]
-            codes = [quantize(log_at(space, p, x[frames]), np.asarray(steps[f : f + c])[:, None])[0]
-                     for p, x, (f, c, space) in zip(preds, values, here)]
-            if level < depth:
-                self._round_toward_zero(frames, here, preds, codes, steps, [x[frames] for x in values], passes, bound,
-                                        reference, skeleton, offsets)
-            for g, (first, count, space) in enumerate(here):
-                step = np.asarray(steps[first : first + count], np.float64)[:, None]
-                current[g] = interleave(current[g], exp_at(space, preds[g], codes[g] * step), sizes[level])
-                detail_codes[g].append(codes[g])
+            started.update((d, pristine.copy()) for d in depths if d == level + 1)
+            codings = [pristine, *started.values()]
+            for coding in codings:
+                coding.preds = [predict(space, c, len(frames)) for c, (_, _, space) in zip(coding.current, here)]
+                coding.codes = [quantize(log_at(space, p, x[frames]), np.asarray(steps[f : f + c])[:, None])[0]
+                                for p, x, (f, c, space) in zip(coding.preds, values, here)]
+            if started:
+                rounding = list(started.values())
+                stack = lambda parts: [np.concatenate(group) for group in zip(*parts)]  # frames of every coding
+                codes = stack([c.codes for c in rounding])
+                self._round_toward_zero(np.tile(reference[frames], (len(rounding), 1, 1)), here,
+                                        stack([c.preds for c in rounding]), codes, steps,
+                                        [np.tile(x[frames], (len(rounding), 1, 1)) for x in values], passes, bound,
+                                        skeleton, offsets)
+                for i, coding in enumerate(rounding):
+                    coding.codes = [c[i * len(frames) : (i + 1) * len(frames)] for c in codes]
+            for coding in codings:
+                for g, (first, count, space) in enumerate(here):
+                    step = np.asarray(steps[first : first + count], np.float64)[:, None]
+                    coding.current[g] = interleave(coding.current[g], exp_at(space, coding.preds[g], coding.codes[g] * step),
+                                                   sizes[level])
+                    coding.detail_codes[g].append(coding.codes[g])
+        return {d: self._coded(groups, started.get(d, pristine)) for d in depths}
+
+    def _coded(self, groups, coding: "_Coding") -> list:
+        """``[(codes, reconstruction)]`` per track of a finished coding."""
         coded = []
         for g, (first, count, _) in enumerate(groups):
-            coded += [((coarse_codes[g][:, b], tuple(d[:, b] for d in detail_codes[g])),
-                       self._reconstruction(first + b, current[g][:, b])) for b in range(count)]
+            coded += [((coding.coarse_codes[g][:, b], tuple(d[:, b] for d in coding.detail_codes[g])),
+                       self._reconstruction(first + b, coding.current[g][:, b])) for b in range(count)]
         return coded
 
     def _groups(self) -> list[tuple[int, int, str]]:
@@ -282,9 +320,9 @@ class _Tracks:
         j, a = self.joints, len(self.animated)
         return [g for g in ((0, 1, "euclidean"), (1, j, self.rotation_space), (1 + j, a, "euclidean")) if g[1]]
 
-    def _round_toward_zero(self, frames, groups, preds, codes, steps, values, passes, bound, reference, skeleton,
-                           offsets):
-        """Change ``codes`` (per group ``(n, B, 3)``, in place) of one level's ``frames``: first, at
+    def _round_toward_zero(self, reference, groups, preds, codes, steps, values, passes, bound, skeleton, offsets):
+        """Change ``codes`` (per group ``(n, B, 3)``, in place) of ``n`` frames whose points should be
+        at ``reference`` ``(n, M, 3)``: first, at
         frames over ``bound`` (a coarser level's rounding moved the predictions), each code to its
         other neighbour where that lowers the frame's error; then, pass after pass, each code one
         step toward zero where every point of the frame stays within ``bound`` times the pass's
@@ -294,7 +332,7 @@ class _Tracks:
             return exp_at(space, preds[g][rows, b], candidate * steps[first + b])
 
         errors = self.tracker([decoded(g, b, codes[g][:, b]) for g, (_, count, _) in enumerate(groups)
-                                    for b in range(count)], reference[frames], skeleton, offsets, project=True)
+                                    for b in range(count)], reference, skeleton, offsets, project=True)
 
         def change(g, b, k, rows, candidate, allowed):
             """At frames ``rows``, take ``candidate``'s (a row a frame) component ``k`` where
@@ -523,8 +561,8 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
                 coded[i] = candidate
     # 3. codes rounded toward zero wherever a frame has room under the bound (closed loop, per
     # frame), at each depth tried, aiming a little inside the bound for float32's sake
-    def rounded(depth, steps, target):
-        return tracks.code_within(steps, settings.rounding_passes, depth, target / s.cm_per_unit, reference, skeleton,
+    def rounded(depths, steps, target):
+        return tracks.code_within(steps, settings.rounding_passes, depths, target / s.cm_per_unit, reference, skeleton,
                                   offsets)
 
     def pack(steps, codes, error):
@@ -533,12 +571,14 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
 
     target = max(bound - 2.0 * DECODE_TOLERANCE_CM, 0.5 * bound)
     depths = sorted({min(d, levels) for d in settings.rounding_depths} if settings.rounding_passes else {0})
-    tried = {}
+    tried, coded_at = {}, {}
 
     def size(i):
         """Bytes of the file rounded at ``depths[i]`` (infinite where its repair left a frame over)."""
+        if not coded_at:
+            coded_at.update(rounded(tuple(depths), steps, target))  # every depth at once (see code_within)
         if i not in tried:
-            coded = rounded(depths[i], steps, target)
+            coded = coded_at[depths[i]]
             over = error_of([r for _, r in coded]) > bound
             tried[i] = (math.inf if over else len(pack(steps, [c for c, _ in coded], 0.0)), coded)
         return tried[i][0]
@@ -551,7 +591,7 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
             best += direction
     depth, coded = depths[best], tried[best][1]
     # 4. the smallest, checked with the decoder itself (float32): the promise is on its output
-    checked = _checked_file(lambda steps, target: rounded(depth, steps, target), steps.copy(), target, coded, error_of,
+    checked = _checked_file(lambda steps, target: rounded((depth,), steps, target)[depth], steps.copy(), target, coded, error_of,
                             bound, reference, pack)
     if checked is None:
         raise _precision_error(settings, reference, s.cm_per_unit)
