@@ -83,11 +83,11 @@ class FrameErrors:
     def _propose(self, rows, points, positions, others, joint, local, turn=None) -> Proposal:
         """The proposal whose ``points`` move to ``positions`` at ``rows``; ``others`` are the points
         it leaves in place (their errors count in each frame's largest)."""
-        at = slice(None) if rows is None else rows
-        errors = np.linalg.norm(positions - self.reference[at][:, points], axis=-1)
+        gap = positions - self.reference[_rows_of(rows), points]
+        errors = np.sqrt(np.add.reduce(gap * gap, axis=-1))  # np.linalg.norm's sum, without its checks
         frame = errors.max(axis=1) if errors.shape[1] else np.zeros(len(errors))
         if others.size:
-            frame = np.maximum(frame, self.errors[at][:, others].max(axis=1))
+            frame = np.maximum(frame, self.errors[_rows_of(rows), others].max(axis=1))
         return Proposal(points, positions, errors, frame, joint, local, turn, rows)
 
     def propose_rotation(self, joint: int, rotation: np.ndarray, rows: np.ndarray | None = None) -> Proposal:
@@ -101,9 +101,8 @@ class FrameErrors:
             frame = self.globals[at, parent]
             step = quat.multiply(quat.multiply(frame, step), quat.conjugate(frame))
         points = self._below[joint]
-        positions = self.positions[at]
-        pivot = positions[:, joint, None]
-        moved = pivot + quat.rotate(step[:, None], positions[:, points] - pivot)
+        pivot = self.positions[at, joint][:, None]
+        moved = pivot + quat.rotate(step[:, None], self.positions[_rows_of(rows), points] - pivot)
         return self._propose(rows, points, moved, self._still_rotated[joint], joint, rotation, step)
 
     def propose_translation(self, joint: int, translation: np.ndarray, rows: np.ndarray | None = None) -> Proposal:
@@ -111,7 +110,7 @@ class FrameErrors:
         at = slice(None) if rows is None else rows
         shift = quat.rotate(self.globals[at, self.parents[joint]], translation - self.translations[at, joint])
         points = np.concatenate([[joint], self._below[joint]])
-        return self._propose(rows, points, self.positions[at][:, points] + shift[:, None],
+        return self._propose(rows, points, self.positions[_rows_of(rows), points] + shift[:, None],
                              self._still_translated[joint], joint, translation)
 
     def propose_root(self, position: np.ndarray, rows: np.ndarray | None = None) -> Proposal:
@@ -127,9 +126,9 @@ class FrameErrors:
         if not taken.size:
             return
         rows = taken if proposal.rows is None else np.asarray(proposal.rows)[taken]
-        points, j = proposal.points, proposal.joint
-        self.positions[np.ix_(rows, points)] = proposal.positions[taken]
-        self.errors[np.ix_(rows, points)] = proposal.errors[taken]
+        points, j, at = proposal.points, proposal.joint, rows[:, None]
+        self.positions[at, points] = proposal.positions[taken]
+        self.errors[at, points] = proposal.errors[taken]
         if j < 0:
             self.root[rows] = proposal.local[taken]
         elif proposal.turn is None:
@@ -137,8 +136,12 @@ class FrameErrors:
         else:
             self.rotations[rows, j] = proposal.local[taken]
             subtree = self._subtree[j]
-            turned = quat.multiply(proposal.turn[taken, None], self.globals[np.ix_(rows, subtree)])
-            self.globals[np.ix_(rows, subtree)] = turned
+            self.globals[at, subtree] = quat.multiply(proposal.turn[taken, None], self.globals[at, subtree])
+
+
+def _rows_of(rows):
+    """An index that, with a points index, picks ``rows`` x points (``None``: every frame)."""
+    return slice(None) if rows is None else np.asarray(rows)[:, None]
 
 
 def _subtrees(skeleton: Skeleton):
