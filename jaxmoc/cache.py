@@ -25,7 +25,7 @@ import threading
 from pathlib import Path
 from typing import Callable
 
-__all__ = ["enable_compilation_cache", "cache_dir", "executable", "executable_store", "ExecutableStats", "in_chunks", "length_bucket"]
+__all__ = ["enable_compilation_cache", "cache_dir", "executable", "module_executable", "executable_store", "ExecutableStats", "in_chunks", "length_bucket"]
 
 MAGIC = b"JMXPROG1"
 _DIGEST = 32
@@ -111,6 +111,29 @@ def executable(name: str, fn: Callable, args: tuple, static=()) -> Callable:
         while len(_memory) > MEMORY_SLOTS:
             _memory.popitem(last=False)
     return compiled
+
+
+def module_executable(name: str, body: Callable, module, args: tuple, static=()) -> Callable:
+    """``body(module, *args)`` as one :func:`executable`, with ``module``'s arrays (an equinox
+    module's, or any pytree's) as arguments and its static fields part of the key, with ``static``
+    (what else ``body`` closes over), so that a new process loads the program instead of tracing
+    it. Returns a function of ``args`` (NumPy arrays: a JAX array placed otherwise than the
+    exported signature compiles the program again) giving NumPy arrays."""
+    import equinox as eqx
+    import jax
+    import numpy as np
+
+    arrays, module_static = eqx.partition(module, eqx.is_array)
+    leaves, tree = jax.tree.flatten(arrays)
+    numpy_leaves = [np.asarray(x) for x in leaves]
+
+    def run(leaves, *frame_args):
+        return body(eqx.combine(jax.tree.unflatten(tree, leaves), module_static), *frame_args)
+
+    # the treedef string holds every static field; the static part's leaves are any other non-array values
+    compiled = executable(name, run, (numpy_leaves, *args),
+                          static=(str(tree), repr(jax.tree.leaves(module_static)), *static))
+    return lambda *frame_args: [np.asarray(x) for x in compiled(numpy_leaves, *frame_args)]
 
 
 def _known_key(name: str, static, args) -> str:

@@ -128,11 +128,21 @@ def motion_global_positions(motion: Motion, dtype=jnp.float32) -> np.ndarray:
 def clip_positions(kinematics: Kinematics, root_positions, rotations, translations=None, dtype=jnp.float32) -> np.ndarray:
     """:func:`global_positions` of a whole clip (``(T, 3), (T, J, 4)`` and optional ``(T, J, 3)``
     -> ``(T, M, 3)``, NumPy) in chunks of :data:`FK_CHUNK` frames: one program whatever ``T``."""
-    from .cache import in_chunks
+    from .cache import in_chunks, module_executable
 
     arrays = [np.asarray(root_positions, dtype), np.asarray(rotations, dtype),
               None if translations is None else np.asarray(translations, dtype)]
-    return in_chunks(lambda *part: (global_positions(kinematics, *part),), arrays, FK_CHUNK)[0]
+    program = {}
+
+    def chunk(*part):
+        # stored, so that a new process loads the program (tracing and lowering it took 0.6 s of a
+        # short clip's first compress)
+        if not program:
+            program["fk"] = module_executable("kinematics.clip_positions", lambda k, *a: (k.positions(*a),),
+                                              kinematics, tuple(x for x in part if x is not None))
+        return program["fk"](*(x for x in part if x is not None))
+
+    return in_chunks(chunk, arrays, FK_CHUNK)[0]
 
 
 def reference_positions(motion: Motion) -> np.ndarray:

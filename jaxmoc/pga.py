@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import quaternions as quat
-from .cache import length_bucket
+from .cache import executable, length_bucket
 from .errors import InvalidMotionError
 from .skeleton import Motion
 
@@ -90,7 +90,10 @@ def fit_pga_padded(rotations) -> tuple:
     bucket = length_bucket(frames, 64) if frames <= 2**14 else -(-frames // 4096) * 4096
     padded = np.concatenate([rotations, np.repeat(rotations[-1:], bucket - frames, axis=0)])
     weights = (np.arange(bucket) < frames).astype(np.float32)
-    return fit_pga(jnp.asarray(padded), jnp.asarray(weights))
+    # stored, so that a new process loads the traced fit (tracing it took 0.85 s of a short clip's
+    # first compress); called on NumPy arrays, which the exported signature takes as they are
+    fit = executable("pga.fit_pga", fit_pga, (padded, weights))
+    return tuple(fit(padded, weights))
 
 
 #: Frames per call in :func:`tangent_moments`: one compiled shape per joint count, whatever the

@@ -130,3 +130,37 @@ def test_float64_arguments_are_keyed_and_checked_as_jax_traces_them(store):
     b, l, r = counts()
     fresh(args=args64)
     assert counts() == (b, l + 1, r)
+
+
+def test_the_encoders_fk_and_pose_model_fit_are_stored_programs(store):
+    """The whole-clip FK and the padded PGA fit, which every first compress of a process runs, go
+    through the store: a new process loads them (tracing them cost 0.6 s and 0.85 s of a short
+    clip's first compress) and gets what the jitted functions give."""
+    import jaxmoc
+    from jaxmoc.kinematics import Kinematics, clip_positions, global_positions
+    from jaxmoc.pga import fit_pga, fit_pga_padded
+
+    walk = jaxmoc.load(jaxmoc.sample_path("walk")).slice(1, 301)
+    kinematics = Kinematics.from_skeleton(walk.skeleton)
+    inner = np.asarray(walk.rotations[:, 1:], np.float32)
+
+    def both():
+        return clip_positions(kinematics, walk.root_positions, walk.rotations), fit_pga_padded(inner)
+
+    b, l, r = counts()
+    cache._memory.clear()
+    built = both()
+    assert counts() == (b + 2, l, r)
+    cache._memory.clear()  # a new process: nothing in memory
+    loaded = both()
+    assert counts() == (b + 2, l + 2, r)
+    np.testing.assert_array_equal(loaded[0], built[0])
+    for got, want in zip(loaded[1], built[1]):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    direct = global_positions(kinematics, jnp.asarray(walk.root_positions, jnp.float32),
+                              jnp.asarray(walk.rotations, jnp.float32))
+    np.testing.assert_allclose(built[0], np.asarray(direct), atol=1e-5)
+    padded = np.concatenate([inner, np.repeat(inner[-1:], 512 - 300, axis=0)])
+    mean, _, values = fit_pga(jnp.asarray(padded), jnp.asarray((np.arange(512) < 300).astype(np.float32)))
+    np.testing.assert_allclose(np.asarray(built[1][0]), np.asarray(mean), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(built[1][2]), np.asarray(values), rtol=1e-4, atol=1e-9)

@@ -34,7 +34,7 @@ import lineax as lx
 import optimistix as optx
 from jax.custom_derivatives import SymbolicZero
 
-from ..cache import executable, in_chunks, length_bucket
+from ..cache import in_chunks, length_bucket, module_executable
 from ..kinematics import Kinematics
 from ..pga import PoseModel
 from .start import CoarseToFine, ColdStart, GivenStart, StartStrategy
@@ -346,20 +346,9 @@ def _finish(residual: EndPointResidual, t, root_p, root_q, targets, translations
 
 def _compiled(name: str, body, residual: EndPointResidual, args: tuple, static=()):
     """``body(residual, *args)`` as one stored executable for these arguments' shapes (see
-    :func:`jaxmoc.cache.executable`): the residual's arrays are arguments and its static fields
-    part of the key, with ``static`` (what else ``body`` closes over: the solver), so a new
-    process loads the executable instead of tracing it. Returns a function of ``args`` giving
-    NumPy arrays."""
-    arrays, residual_static = eqx.partition(residual, eqx.is_array)
-    leaves, tree = jax.tree.flatten(arrays)
-
-    def run(leaves, *frame_args):
-        return body(eqx.combine(jax.tree.unflatten(tree, leaves), residual_static), *frame_args)
-
-    # the treedef string holds every static field; the static part's leaves are any other non-array values
-    compiled = executable(name, run, (leaves, *args),
-                          static=(str(tree), repr(jax.tree.leaves(residual_static)), *static))
-    return lambda *frame_args: [np.asarray(x) for x in compiled(leaves, *frame_args)]
+    :func:`jaxmoc.cache.module_executable`; ``static``: the solver). Returns a function of
+    ``args`` giving NumPy arrays."""
+    return module_executable(name, body, residual, args, static)
 
 
 def _is_traced(tree) -> bool:
