@@ -109,3 +109,55 @@ def test_the_header_holds_the_steps_the_codes_were_made_with(rounded_and_plain):
 def test_rounding_settings_that_cannot_encode_are_refused(change):
     with pytest.raises(InvalidSettingsError, match="rounding"):
         BoundedSettings(1.0, **change)
+
+
+def _tracks_of(clip, settings):
+    """What :func:`encode_bounded` codes a clip with: its tracks, the skeleton read back, the
+    analytic steps, the bound (file units), the reference and the offsets of animated translations."""
+    from jaxmoc.codec.bounded import DECODE_TOLERANCE_CM, _Tracks, analytic_steps
+    from jaxmoc.codec.header import parse_skeleton_text, skeleton_text
+    from jaxmoc.codec.layout import default_levels, split_motion
+    from jaxmoc.pyramid import max_levels
+
+    split = split_motion(clip)
+    skeleton = parse_skeleton_text(skeleton_text(split.skeleton), split.skeleton.source_format,
+                                   split.skeleton.cm_per_unit, None, 0)
+    bound = (settings.max_error_cm - DECODE_TOLERANCE_CM) / clip.skeleton.cm_per_unit
+    position, rotations = analytic_steps(skeleton, bound, settings.position_share, split.animated,
+                                         clip.joint_translations)
+    steps = np.concatenate([[position], rotations, [position] * len(split.animated)])
+    levels = min(default_levels(clip.num_frames), max_levels(clip.num_frames))
+    tracks = _Tracks(clip, skeleton, split.animated, levels, settings.rotation_space)
+    offsets = None if clip.joint_translations is None else np.asarray(skeleton.offsets, np.float64)
+    return tracks, skeleton, steps, bound, reference_positions(clip), offsets
+
+
+@pytest.mark.parametrize("name", ["walk", "run"])
+def test_rounding_every_depth_at_once_gives_each_depths_codes(name):
+    """The encoder rounds its depths as one stack of frames; each frame's rounding is its own, so
+    every depth's codes are those of that depth rounded alone. The run's ASF bones of one or two
+    dofs reduce their rotations by unwrapped Euler angles, which follow the rows given: each
+    coding's frames are reduced apart."""
+    clip = jaxmoc.load(jaxmoc.sample_path(name)).slice(1, 201)
+    settings = BoundedSettings(1.0)
+    tracks, skeleton, steps, bound, reference, offsets = _tracks_of(clip, settings)
+    assert name == "walk" or not all(tracks.three_angles)  # the run exercises the Euler reduction
+    depths = (2, 3, 4)
+    together = tracks.code_within(steps, settings.rounding_passes, depths, bound, reference, skeleton, offsets)
+    for depth in depths:
+        alone = tracks.code_within(steps, settings.rounding_passes, (depth,), bound, reference, skeleton, offsets)[depth]
+        for ((coarse_a, details_a), rec_a), ((coarse_b, details_b), rec_b) in zip(together[depth], alone):
+            np.testing.assert_array_equal(coarse_a, coarse_b)
+            for a, b in zip(details_a, details_b):
+                np.testing.assert_array_equal(a, b)
+            np.testing.assert_array_equal(rec_a, rec_b)
+
+
+def test_a_reduction_to_fewer_angles_of_stacked_codings_is_each_codings_own():
+    run = jaxmoc.load(jaxmoc.sample_path("run")).slice(1, 101)
+    tracks = _tracks_of(run, BoundedSettings(1.0))[0]
+    joint = tracks.three_angles.index(False)  # a bone of fewer than three dofs
+    samples = np.asarray(run.rotations[:, joint], np.float64)
+    halves = samples[:60], -samples[20:]  # two codings' frames; the second starts far from the first's end
+    apart = np.concatenate([tracks._reconstruction(joint + 1, h) for h in halves])
+    np.testing.assert_array_equal(tracks._reconstruction(joint + 1, np.concatenate(halves), [60, 80]), apart)

@@ -229,10 +229,21 @@ class _Tracks:
         self.joints, self.animated, self.levels = motion.skeleton.num_joints, animated, levels
         self.rotation_space = rotation_space
         self.project = _joint_projection(skeleton)
+        self.three_angles = _three_angles(skeleton)
 
-    def _reconstruction(self, i: int, samples: np.ndarray) -> np.ndarray:
-        """A decoded track as the decoder returns it: a rotation reduced to its joint's channels."""
-        return self.project(i - 1, samples) if 1 <= i <= self.joints else samples
+    def _reconstruction(self, i: int, samples: np.ndarray, blocks=None) -> np.ndarray:
+        """A decoded track as the decoder returns it: a rotation reduced to its joint's channels.
+
+        ``blocks`` (row counts) splits the rows into runs of frames of different codings,
+        reduced apart: a reduction to fewer than three angles unwraps them along the rows it is
+        given (:func:`jaxmoc.quaternions.euler_track`), so one coding's frames must not follow
+        another's."""
+        if not 1 <= i <= self.joints:
+            return samples
+        if blocks is None or len(blocks) == 1 or self.three_angles[i - 1]:
+            return self.project(i - 1, samples)
+        parts = np.split(samples, np.cumsum(blocks)[:-1])
+        return np.concatenate([self.project(i - 1, part) for part in parts if len(part)])
 
     def code(self, i: int, step: float):
         """``(codes, reconstruction)`` of track ``i`` at ``step``, a stored step (closed loop, float64)."""
@@ -296,7 +307,7 @@ class _Tracks:
                 self._round_toward_zero(np.tile(reference[frames], (len(rounding), 1, 1)), here,
                                         stack([c.preds for c in rounding]), codes, steps,
                                         [np.tile(x[frames], (len(rounding), 1, 1)) for x in values], passes, bound,
-                                        skeleton, offsets)
+                                        skeleton, offsets, len(frames))
                 for i, coding in enumerate(rounding):
                     coding.codes = [c[i * len(frames) : (i + 1) * len(frames)] for c in codes]
             for coding in codings:
@@ -320,9 +331,10 @@ class _Tracks:
         j, a = self.joints, len(self.animated)
         return [g for g in ((0, 1, "euclidean"), (1, j, self.rotation_space), (1 + j, a, "euclidean")) if g[1]]
 
-    def _round_toward_zero(self, reference, groups, preds, codes, steps, values, passes, bound, skeleton, offsets):
+    def _round_toward_zero(self, reference, groups, preds, codes, steps, values, passes, bound, skeleton, offsets,
+                           block: int):
         """Change ``codes`` (per group ``(n, B, 3)``, in place) of ``n`` frames whose points should be
-        at ``reference`` ``(n, M, 3)``: first, at
+        at ``reference`` ``(n, M, 3)``, in runs of ``block`` frames of one coding each: first, at
         frames over ``bound`` (a coarser level's rounding moved the predictions), each code to its
         other neighbour where that lowers the frame's error; then, pass after pass, each code one
         step toward zero where every point of the frame stays within ``bound`` times the pass's
@@ -331,14 +343,22 @@ class _Tracks:
             first, _, space = groups[g]
             return exp_at(space, preds[g][rows, b], candidate * steps[first + b])
 
+        codings = len(reference) // block
+
+        def blocks(rows):
+            """Rows per coding of the (sorted) stacked frames ``rows``."""
+            return np.bincount(np.asarray(rows) // block, minlength=codings)
+
+        every = [block] * codings
         errors = self.tracker([decoded(g, b, codes[g][:, b]) for g, (_, count, _) in enumerate(groups)
-                                    for b in range(count)], reference, skeleton, offsets, project=True)
+                                    for b in range(count)], reference, skeleton, offsets, project=True, blocks=every)
 
         def change(g, b, k, rows, candidate, allowed):
             """At frames ``rows``, take ``candidate``'s (a row a frame) component ``k`` where
             ``allowed(frame error with it)`` holds."""
             track = groups[g][0] + b
-            proposal = self.propose(errors, track, self._reconstruction(track, decoded(g, b, candidate, rows)), rows)
+            proposal = self.propose(errors, track, self._reconstruction(track, decoded(g, b, candidate, rows), blocks(rows)),
+                                    rows)
             take = allowed(proposal.frame_error)
             errors.accept(proposal, take)
             codes[g][rows[take], b, k] = candidate[take, k]
@@ -365,11 +385,12 @@ class _Tracks:
                         change(g, b, k, rows, nearer, lambda e: e <= bound * fraction)
 
     def tracker(self, samples, reference: np.ndarray, skeleton: Skeleton, offsets: np.ndarray | None,
-                     project: bool = False) -> FrameErrors:
+                     project: bool = False, blocks=None) -> FrameErrors:
         """A :class:`FrameErrors` of decoded tracks (one ``(n, D)`` array per track, in track order;
-        ``project``: rotations not yet reduced to the file's channels) against ``reference``."""
+        ``project``: rotations not yet reduced to the file's channels, in runs of ``blocks`` frames:
+        see :meth:`_reconstruction`) against ``reference``."""
         if project:
-            samples = [self._reconstruction(i, x) for i, x in enumerate(samples)]
+            samples = [self._reconstruction(i, x, blocks) for i, x in enumerate(samples)]
         root, rotations, moved = self.split(samples)
         translations = None if offsets is None else local_translations(offsets, len(root), self.animated, moved)
         return FrameErrors(skeleton, reference, root, rotations, translations)
@@ -398,6 +419,16 @@ def _joint_projection(skeleton: Skeleton):
     if skeleton.source_format == "asf" and skeleton.asf is not None:
         return lambda j, q: project_bone(skeleton, j, q)
     return lambda j, q: project_joint(skeleton, j, q)
+
+
+def _three_angles(skeleton: Skeleton) -> list[bool]:
+    """Per joint, whether :func:`_joint_projection` leaves its rotation as it is (three rotation
+    channels in a BVH; three rotation dofs on an ASF bone other than the root)."""
+    from ..io.bvh import ROTATION_CHANNELS
+
+    if skeleton.source_format == "asf" and skeleton.asf is not None:
+        return [j != 0 and sum(x[0] == "r" for x in skeleton.asf["dofs"][j]) == 3 for j in range(skeleton.num_joints)]
+    return [sum(c in ROTATION_CHANNELS for c in skeleton.channels[j]) == 3 for j in range(skeleton.num_joints)]
 
 
 def check_frames(frames, length: int) -> tuple[int, int]:
