@@ -300,6 +300,9 @@ def decode_varints(data: bytes, count: int, path=None, offset: int = 0) -> np.nd
     # Vectorized: a varint ends at each byte below 0x80; byte k of a varint carries bits 7k..7k+6.
     # Few passes over the stream and few temporaries: each is a fresh allocation of its size.
     raw = np.frombuffer(data, np.uint8)
+    short = _short_varints(raw, count)
+    if short is not None:
+        return short
     ends = np.flatnonzero(raw < 0x80)
     head = ends[:count]
     lengths = np.diff(head, prepend=-1)  # bytes of each of the first `count` varints
@@ -332,13 +335,54 @@ def decode_varints(data: bytes, count: int, path=None, offset: int = 0) -> np.nd
     # in the earlier bytes of the few longer ones, one byte position at a time. Signed 64-bit
     # arithmetic (several times faster in NumPy than unsigned) holds every varint of up to 9 bytes.
     kind = np.uint64 if longest == 10 else np.int64
-    seven, low, one = kind(7), kind(0x7F), kind(1)
     x = raw[head].astype(kind)
     if longest > 1:
         longer = np.flatnonzero(lengths > 1)
-        long_ends, long_lengths, acc = head[longer], lengths[longer], x[longer]
-        for back in range(1, longest):
-            has = long_lengths > back
-            acc[has] = (acc[has] << seven) | (raw[long_ends[has] - back].astype(kind) & low)
-        x[longer] = acc
+        x[longer] = _shift_in(raw, head[longer], lengths[longer], x[longer], longest, kind)
+    return _unzigzag(x, kind)
+
+
+def _shift_in(raw: np.ndarray, ends: np.ndarray, lengths: np.ndarray, last: np.ndarray, longest: int, kind) -> np.ndarray:
+    """Values of the varints of ``lengths`` bytes ending at ``ends`` in ``raw``, from their last
+    bytes ``last`` (as ``kind``), the earlier bytes shifted in one byte position at a time."""
+    seven, low = kind(7), kind(0x7F)
+    acc = last
+    for back in range(1, longest):
+        has = lengths > back
+        acc[has] = (acc[has] << seven) | (raw[ends[has] - back].astype(kind) & low)
+    return acc
+
+
+def _unzigzag(x: np.ndarray, kind) -> np.ndarray:
+    one = kind(1)
     return ((x >> one) ^ (kind(0) - (x & one))).view(np.int64)
+
+
+def _short_varints(raw: np.ndarray, count: int) -> np.ndarray | None:
+    """:func:`decode_varints` of a well-formed stream of ``count`` varints of at most 9 bytes
+    that uses every byte; None for any other stream (the general path then decodes it or names
+    what is wrong). Finds the few continuation bytes rather than every varint's end: in a code
+    section nearly every varint is one byte, so this makes one small index, not one per value."""
+    continued = np.flatnonzero(raw >= 0x80)
+    if len(continued) != len(raw) - count or (len(continued) and continued[-1] == len(raw) - 1):
+        return None  # not exactly `count` varints, or the last byte is not the end of one
+    last = raw[raw < 0x80]  # every varint's last byte, in order
+    x = _ONE_BYTE_VALUES[last]  # the value of each one-byte varint (a table: NumPy shifts int64 slowly)
+    if not len(continued):
+        return x
+    # runs of consecutive continuation bytes: each run and the byte after it are one varint
+    breaks = np.flatnonzero(np.diff(continued) != 1)
+    run_last = np.append(breaks, len(continued) - 1)  # index into `continued` of each run's last byte
+    run_first = np.concatenate([[0], breaks + 1])
+    lengths = run_last - run_first + 2  # bytes of each longer varint
+    if int(lengths.max()) > 9:
+        return None  # 10 bytes: the general path checks the 64th bit
+    ends = continued[run_last] + 1
+    which = ends - (run_last + 1)  # the varint's index: its end less the continuation bytes before it
+    x[which] = _unzigzag(_shift_in(raw, ends, lengths, last[which].astype(np.int64), int(lengths.max()), np.int64),
+                         np.int64)
+    return x
+
+
+#: The zigzag value of each one-byte varint (bytes 0 to 127).
+_ONE_BYTE_VALUES = _unzigzag(np.arange(128, dtype=np.int64), np.int64)

@@ -119,7 +119,20 @@ inverse = conjugate
 def normalize(q: jax.Array) -> jax.Array:
     """Scale to unit norm. Shape ``(..., 4)``."""
     xp = array_namespace(q)
+    if xp is np and q.shape[-1:] == (4,):
+        # the sum of squares in the order np.linalg.norm adds them (to the bit), without its copies
+        return q / np.sqrt(_dot4(q, q))[..., None]
     return q / xp.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def _dot4(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """``sum(p * q, axis=-1)`` of NumPy ``(..., 4)`` arrays, the terms added first to last as
+    NumPy's reduction of 4 adds them (the same bits), in three operations on whole arrays."""
+    s = p[..., 0] * q[..., 0]
+    s += p[..., 1] * q[..., 1]
+    s += p[..., 2] * q[..., 2]
+    s += p[..., 3] * q[..., 3]
+    return s
 
 
 def rotate(q: jax.Array, v: jax.Array) -> jax.Array:
@@ -337,6 +350,12 @@ def make_continuous(q: jax.Array, axis: int = 0) -> jax.Array:
     """Flip signs along ``axis`` so that consecutive samples lie in the same hemisphere."""
     xp = array_namespace(q)
     q = xp.moveaxis(q, axis, 0)
+    if xp is np and q.ndim >= 2 and q.shape[-1] == 4:
+        # the same flips (the same bits) counted as a parity instead of multiplied out
+        flipped = np.zeros(q.shape[:-1], bool)
+        if len(q) > 1:
+            flipped[1:] = np.cumsum(_dot4(q[1:], q[:-1]) < 0, axis=0) & 1
+        return np.moveaxis(q * np.where(flipped, -1.0, 1.0)[..., None], 0, axis)  # float64, as the product was
     dots = xp.sum(q[1:] * q[:-1], axis=-1, keepdims=True)
     flips = xp.concatenate([xp.ones((1,) + dots.shape[1:], q.dtype), xp.where(dots < 0, -1.0, 1.0)], axis=0)
     return xp.moveaxis(q * xp.cumprod(flips, axis=0), 0, axis)

@@ -263,6 +263,32 @@ def test_varint_round_trip(values):
     assert back.dtype == np.int64 and np.array_equal(back, values)
 
 
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.sampled_from([0x00, 0x01, 0x7f, 0x80, 0x81, 0xff]), max_size=60), st.integers(0, 3))
+def test_the_short_varint_path_decodes_as_the_general_one(chosen, less):
+    """Streams of mostly one-byte varints take a shorter path (:func:`_short_varints`): on any
+    bytes, what it decodes is what the general path decodes, and it leaves every stream that is
+    not well formed (a count the bytes do not hold exactly, a varint running past the end, ten
+    bytes or more) to the general path, which names the fault."""
+    import jaxmoc.bitstream as bitstream
+
+    data = bytes(chosen)
+    count = max(sum(b < 0x80 for b in data) - less, 0)
+    short = bitstream._short_varints(np.frombuffer(data, np.uint8), count)
+    original = bitstream._short_varints
+    bitstream._short_varints = lambda raw, count: None
+    try:
+        general = decode_varints(data, count)
+    except JmocFormatError:
+        general = None
+    finally:
+        bitstream._short_varints = original
+    if short is not None:
+        assert general is not None and short.dtype == np.int64 and np.array_equal(short, general)
+    elif general is not None:  # a well-formed stream left to the general path: one with a 10-byte varint
+        assert any(all(b >= 0x80 for b in data[i : i + 9]) for i in range(len(data) - 8))
+
+
 def test_varint_round_trip_of_the_extremes_and_nothing():
     values = np.array([INT64_MIN, INT64_MAX, 0, 1, -1], np.int64)
     assert np.array_equal(decode_varints(encode_varints(values), 5), values)

@@ -344,6 +344,29 @@ Frame Time: 0.01
                           motion.skeleton.cm_per_unit) <= 0.5
 
 
+@pytest.mark.parametrize("name", ["walk", "run"])
+def test_each_decode_has_a_skeleton_of_its_own(encoded, name):
+    """A process parses a skeleton text once (``header._parsed_skeleton``): every decode still
+    gets arrays (and ASF extras) of its own, equal to those of a fresh parse."""
+    from jaxmoc.codec import header
+
+    data = encoded[name, 1.0][2].data
+    first, second = jaxmoc.decompress(data).skeleton, jaxmoc.decompress(data).skeleton
+    assert header._parsed_skeleton.cache_info().hits >= 1
+    for field in ("parents", "offsets", "end_sites", "end_site_parents"):
+        a, b = getattr(first, field), getattr(second, field)
+        assert np.array_equal(a, b) and not np.shares_memory(a, b)
+    first.offsets[1] += 1.0
+    assert not np.array_equal(first.offsets, jaxmoc.decompress(data).skeleton.offsets)
+    if name == "run":  # ASF: the axis frames and dofs are the decode's own too
+        bone = next(j for j, dofs in enumerate(first.asf["dofs"]) if j and dofs)
+        first.asf["dofs"][bone].clear()
+        first.asf["axis_quaternions"][bone] = 0.0
+        fresh = jaxmoc.decompress(data).skeleton.asf
+        assert fresh["dofs"][bone] and np.any(fresh["axis_quaternions"][bone])
+
+
+
 @pytest.mark.parametrize("frames", [(0, 1), (600, 640), (1200, 1247)])
 def test_a_frame_window_decodes_those_frames_as_the_whole_clip_does(encoded, frames):
     m, ref, enc = encoded["walk", 1.0]

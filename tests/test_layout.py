@@ -58,6 +58,25 @@ def test_flatten_and_unflatten_are_inverse(drop):
             assert (a is None and b is None) or np.array_equal(a, b)
 
 
+@pytest.mark.parametrize("animated", [0, 2])
+def test_group_blocks_stack_each_groups_tracks_as_unflatten_gives_them(animated):
+    layout = Layout.bounded(frames=37, levels=3, joints=4, animated=animated, rotation_space="chordal")
+    codes = np.random.default_rng(5).integers(-99, 99, layout.count())
+    _, _, tracks = layout.unflatten(codes)
+    blocks = layout.group_blocks(codes)
+    assert len(blocks) == len(layout.groups)
+    first = 0
+    for group, (coarse, details) in zip(layout.groups, blocks):
+        members = tracks[first : first + group.count]
+        first += group.count
+        np.testing.assert_array_equal(coarse, np.stack([c for c, _ in members]))
+        assert len(details) == layout.levels
+        for level, d in enumerate(details):
+            np.testing.assert_array_equal(d, np.stack([t[level] for _, t in members]))
+    with pytest.raises(ValueError, match="without a pose model"):
+        small_layout().group_blocks(np.zeros(small_layout().count(), np.int64))
+
+
 def test_a_real_file_holds_exactly_the_integers_its_layout_implies():
     motion = jaxmoc.load(jaxmoc.sample_path("walk")).slice(0, 300)
     data = encode(motion, CodecSettings(geodesics=6, drop_levels=2)).data

@@ -141,3 +141,25 @@ def test_numpy_multiply_gives_the_component_products_bits_at_every_size(shape, d
     one = p[:1] if p.ndim > 1 else p  # broadcast against all of q
     assert np.array_equal(quat.multiply(one, q), np.stack(quat.product(
         tuple(one[..., i] for i in range(4)), tuple(q[..., i] for i in range(4))), -1))
+
+
+@pytest.mark.parametrize("shape,axis", [((4,), 0), ((1, 4), 0), ((9, 4), 0), ((300, 31, 4), 0), ((5, 40, 4), 1),
+                                        ((0, 3, 4), 0)])
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_numpy_normalize_and_make_continuous_keep_the_reductions_bits(shape, axis, dtype):
+    """NumPy's ``normalize`` and ``make_continuous`` add the four products by hand: the same
+    bits as ``np.linalg.norm`` and the product of sign flips they replace (a float32 track comes
+    back float64 from ``make_continuous``, as it did), zeros and exact ties included."""
+    rng = np.random.default_rng(shape[0])
+    q = (rng.normal(size=shape) * 10.0 ** rng.uniform(-3, 3, shape[:-1] + (1,))).astype(dtype)
+    q[rng.random(shape) < 0.05] = 0.0
+    norm = q / np.linalg.norm(q, axis=-1, keepdims=True) if q.size else q
+    assert np.array_equal(quat.normalize(q), norm, equal_nan=True) and quat.normalize(q).dtype == dtype
+    if q.ndim == 1:
+        return  # one quaternion: no track to make continuous
+    moved = np.moveaxis(q, axis, 0)
+    dots = np.sum(moved[1:] * moved[:-1], axis=-1, keepdims=True)
+    flips = np.concatenate([np.ones((1,) + dots.shape[1:], dtype), np.where(dots < 0, -1.0, 1.0)], axis=0)
+    expected = np.moveaxis(moved * np.cumprod(flips, axis=0), 0, axis)
+    out = quat.make_continuous(q, axis)
+    assert out.dtype == expected.dtype and np.array_equal(out.view(np.uint8), expected.view(np.uint8))

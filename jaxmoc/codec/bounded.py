@@ -757,15 +757,12 @@ def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
     expected = layout.count()
     require(expected <= len(code_raw), path, code_offset,
             f"code section holds fewer than the {expected} integers the header implies")
-    _, _, track_codes = layout.unflatten(decode_varints(code_raw, expected, path, code_offset))
+    blocks = layout.group_blocks(decode_varints(code_raw, expected, path, code_offset))
     steps = {"root": [root_step], "rotations": rotation_steps, "translations": translation_steps}
-    coarse, details, start = [], [], 0
-    for group in layout.groups:
-        group_codes = track_codes[start : start + group.count]
-        start += group.count
+    coarse, details = [], []
+    for group, (group_coarse, group_details) in zip(layout.groups, blocks):
         step = np.asarray(steps[group.name], np.float64)[:, None, None]
-        values = [np.stack([c for c, _ in group_codes]) * step]
-        values += [np.stack([d[level] for _, d in group_codes]) * step for level in range(levels)]
+        values = [group_coarse * step] + [d * step for d in group_details]
         # a forged step can make any number: no coefficient of motion capture is this large
         require(all(np.all(np.isfinite(v)) and (not v.size or np.abs(v).max() <= MAX_COORDINATE) for v in values),
                 path, meta_offset, "quantization steps make coefficients out of range")

@@ -177,3 +177,25 @@ class Layout:
             for i, g in enumerate(groups):
                 details[i].append(take(odd * g.dim, (g.dim, odd)).T)
         return mean, geodesics, [(c, tuple(d) + (None,) * self.drop) for c, d in zip(coarse, details)]
+
+    def group_blocks(self, codes: np.ndarray) -> list[tuple[np.ndarray, tuple]]:
+        """The tracks of :meth:`unflatten` stacked per group, for a layout with no model and no
+        dropped level (an error-bounded file): per group, ``(coarse (count, n_L, 3), details)``,
+        details coarsest first ``(count, n_odd, 3)``, views of ``codes``. A group's tracks are
+        consecutive in every level's run, so each level of a group is one reshape."""
+        if self.model_joints or self.geodesics or self.drop:
+            raise ValueError("group_blocks reads a layout without a pose model or dropped levels")
+        pos = 0
+
+        def take(count: int, tracks: int, dim: int) -> np.ndarray:
+            nonlocal pos
+            out = codes[pos : pos + tracks * dim * count].reshape(tracks, dim, count).transpose(0, 2, 1)
+            pos += tracks * dim * count
+            return out
+
+        coarse = [take(self.coarse_size(), g.count, g.dim) for g in self.groups]
+        details = [[] for _ in self.groups]
+        for odd in self.detail_sizes():
+            for i, g in enumerate(self.groups):
+                details[i].append(take(odd, g.count, g.dim))
+        return [(c, tuple(d)) for c, d in zip(coarse, details)]

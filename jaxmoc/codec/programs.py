@@ -332,8 +332,12 @@ SMALL_BATCH = 16
 
 def call_batch(count: int) -> int:
     """Windows per call for ``count`` windows still to decode: 1, :data:`SMALL_BATCH` or
-    :data:`WINDOW_BATCH` (the fewest that hold them, short of a full call)."""
-    return 1 if count == 1 else SMALL_BATCH if count <= SMALL_BATCH else WINDOW_BATCH
+    :data:`WINDOW_BATCH`, for the least time measured (2-core CPU, 64-frame windows): a call of
+    one window took 1.1-1.5 ms, of 16 1.9-2.5 ms (7.3 ms for an ASF skeleton, whose
+    reduction to its dofs is trigonometry), of 64 4.6-5.5 ms (14 ms). So up to 3 windows go
+    one a call (the 3 tiles of a 141-frame ASF clip: 4.4 ms, not 7.3), up to twice
+    :data:`SMALL_BATCH` in calls of 16 (the 20 tiles of a 1247-frame clip: 2 calls, not one of 64)."""
+    return 1 if count <= 3 else SMALL_BATCH if count <= 2 * SMALL_BATCH else WINDOW_BATCH
 
 
 def run(store: TrackStore, clips, starts, window: int, positions: bool = False, batch: int | None = None) -> dict:
