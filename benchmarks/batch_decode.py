@@ -1,7 +1,7 @@
 """Batch decoding as a product (issue #22): random windows from a library, µs per frame, start-up,
 and how many programs a whole data set builds.
 
-    python benchmarks/batch_decode.py [--part windows|startup|programs ...]
+    python benchmarks/batch_decode.py [--part windows|startup|programs|pga ...]
 
 Writes ``benchmarks/results/batch_decode.json`` and ``batch_decode.md``. Wall-clock times on this
 machine, after compile unless said otherwise. The library is the three 31-joint CMU walks and
@@ -198,7 +198,27 @@ def programs_part() -> dict:
             "seconds": time.perf_counter() - start}
 
 
-PARTS = {"windows": windows_part, "startup": startup_part, "programs": programs_part}
+def pga_part() -> dict:
+    """PGA/IK files (k = 12, default settings): ten cuts of the bundled walk of 150-330 frames,
+    decoded one by one (``jaxmoc.decompress``) and as one batch (``ClipSet.whole``: their IK solved
+    together), after compile."""
+    import jaxmoc
+    from jaxmoc.codec import CodecSettings, encode
+
+    walk = jaxmoc.load(jaxmoc.sample_path("walk"))
+    lengths = [150 + 20 * i for i in range(10)]
+    files = [encode(walk.slice(40 * i, 40 * i + n), CodecSettings(geodesics=12)).data for i, n in enumerate(lengths)]
+    frames = sum(lengths)
+    for data in files:
+        jaxmoc.decompress(data)
+    jaxmoc.ClipSet(files).whole()
+    one_by_one = best(lambda: [jaxmoc.decompress(d) for d in files], repeat=3)
+    together = best(lambda: jaxmoc.ClipSet(files).whole(), repeat=3)  # a new ClipSet: nothing kept
+    return {"clips": len(files), "frames": frames, "one_by_one_s": one_by_one, "together_s": together,
+            "one_by_one_ms_per_frame": one_by_one / frames * 1e3, "together_ms_per_frame": together / frames * 1e3}
+
+
+PARTS = {"windows": windows_part, "startup": startup_part, "programs": programs_part, "pga": pga_part}
 
 
 def main():
@@ -254,6 +274,11 @@ def write_markdown(r: dict) -> None:
                   f"error-bounded, built **{p.get('programs_encoding', '?')} programs** (the encoder's decode checks), "
                   f"then decoded whole and at 50 random {LENGTH}-frame windows each built **{p['programs']} more** "
                   f"({p['seconds']:.0f} s).", ""]
+    if "pga" in r:
+        g = r["pga"]
+        lines += [f"PGA/IK files (k = 12): {g['clips']} cuts of the walk, {g['frames']} frames: decoded one by one "
+                  f"{g['one_by_one_s']:.2f} s ({g['one_by_one_ms_per_frame']:.3f} ms/frame), as one batch, their IK "
+                  f"solved together, {g['together_s']:.2f} s ({g['together_ms_per_frame']:.3f} ms/frame).", ""]
     (RESULTS / "batch_decode.md").write_text("\n".join(lines))
 
 

@@ -4,8 +4,10 @@ Error-bounded clips of one skeleton structure are decoded together by the progra
 :mod:`jaxmoc.codec.programs`: their coefficients sit end to end in a
 :class:`~jaxmoc.codec.programs.TrackStore`, and one program, built per structure, window length
 (16, 32 or 64 frames; longer windows and whole clips are decoded as 64-frame tiles) and call size,
-decodes any windows of any of them, so a new clip length or window start compiles nothing. PGA/IK clips are decoded whole, one by one (IK), and
-their frames cut from that decode.
+decodes any windows of any of them, so a new clip length or window start compiles nothing. PGA/IK clips are decoded whole, the
+IK of those a batch asks for solved together (those of one skeleton structure, pose-model joints
+and ``k`` bucket share the solves: :func:`jaxmoc.codec.decoder.reconstruct_many`), and their
+frames cut from that decode.
 
 Every result is a mapping of NumPy arrays: ``"rotations"`` ``(B, T, J, 4)`` local rotations
 (unit quaternions ``(w, x, y, z)``, reduced to the channels the source holds, exactly what
@@ -96,6 +98,7 @@ class ClipSet:
                               "batch holds clips of one skeleton (decode each skeleton's clips in a batch of their own)")
         out: dict = {}
         window = length_bucket(length)
+        self._solve_pga(sorted({int(c) for c in clips if int(c) not in self._bounded}))
         by_store: dict = {}
         for b, c in enumerate(clips):
             if int(c) in self._bounded:
@@ -130,17 +133,25 @@ class ClipSet:
                 out[name] = np.zeros((count, length) + value.shape[2:], np.float32)
             out[name][rows, : value.shape[1]] = value
 
-    def _pga_window(self, clip: int, start: int, length: int, positions: bool) -> dict:
-        """A PGA/IK clip's frames from its whole decode (IK once per clip, kept)."""
-        if clip not in self._pga:
-            from .codec import decode
-            from .kinematics import reference_positions
+    def _solve_pga(self, clips) -> None:
+        """Decode the PGA/IK clips ``clips`` not decoded yet, their IK solved together
+        (:func:`jaxmoc.codec.decoder.reconstruct_many`), and keep each whole decode."""
+        clips = [c for c in clips if c not in self._pga]
+        if not clips:
+            return
+        from .codec.decoder import read_pga_sections, reconstruct_many
+        from .kinematics import reference_positions
 
-            motion = decode(self._data[clip], self.names[clip]).motion
+        stored = [read_pga_sections(*self._parsed[c], self.names[c]) for c in clips]
+        for clip, (motion, _) in zip(clips, reconstruct_many(stored)):
             animated = [int(a) for a in self._parsed[clip][1]["tracks"]["animated"]]
             moved = motion.joint_translations[:, animated] if animated else np.zeros((motion.num_frames, 0, 3))
             self._pga[clip] = {"rotations": motion.rotations, "root": motion.root_positions, "translations": moved,
                                "positions": reference_positions(motion)}
+
+    def _pga_window(self, clip: int, start: int, length: int, positions: bool) -> dict:
+        """A PGA/IK clip's frames from its whole decode (IK once per clip, kept)."""
+        self._solve_pga([clip])
         whole = self._pga[clip]
         stop = min(start + length, len(whole["root"]))
         names = ("rotations", "root", "translations") + (("positions",) if positions else ())

@@ -14,7 +14,7 @@ import numpy as np
 from .. import quaternions as quat
 from ..bitstream import container_version, decode_varints
 from ..errors import JaxmocError, JmocFormatError
-from ..ik import IKOptions, IKResult, solve_ik
+from ..ik import IKOptions, IKResult, solve_ik, solve_ik_clips
 from ..io.asfamc import project_to_dofs
 from ..io.bvh import project_to_channels
 from ..kinematics import Kinematics
@@ -26,7 +26,7 @@ from .header import MAX_COORDINATE, MODEL_SECTION, check_active, read_model_sect
 from .layout import Layout
 from .model import ModelCodes, dequantize_model
 
-__all__ = ["Stored", "Decoded", "read", "reconstruct", "decode", "decompress", "describe", "describe_file", "validate",
+__all__ = ["Stored", "Decoded", "read", "reconstruct", "reconstruct_many", "read_pga_sections", "decode", "decompress", "describe", "describe_file", "validate",
            "geodesic_bucket"]
 
 
@@ -89,11 +89,11 @@ def read(data: bytes, path=None, *, synthesize_tracks: bool = True) -> Stored | 
 
     ``synthesize_tracks`` false: validate every section and code as a decode would, then stop
     before the pyramids are synthesized (returns None): what :func:`describe` does."""
-    return _read_sections_pga(*read_sections(data, path), path, synthesize_tracks)
+    return read_pga_sections(*read_sections(data, path), path, synthesize_tracks)
 
 
-def _read_sections_pga(sections: dict, meta: dict, path, synthesize_tracks: bool = True) -> Stored | None:
-    """:func:`read` of sections already unpacked (``read_sections``)."""
+def read_pga_sections(sections: dict, meta: dict, path, synthesize_tracks: bool = True) -> Stored | None:
+    """:func:`read` of sections already unpacked (:func:`~jaxmoc.codec.header.read_sections`)."""
     meta_offset = sections[b"META"][1]
     if meta["representation"] != "pga":
         raise JmocFormatError(path, meta_offset, "this file is error-bounded: it stores every joint's "
@@ -195,11 +195,54 @@ def reconstruct(stored: Stored, ik_options: IKOptions | None = None, t0=None) ->
                       stored.chain_rotations, stored.targets, height=skeleton.height(), fixed_joints=stored.chain,
                       options=options, t0=t0,
                       translations=translations)
+    return _solved_motion(stored, result, translations)
+
+
+def _solved_motion(stored: Stored, result: IKResult, translations) -> tuple[Motion, IKResult]:
+    """The decoded :class:`Motion` of a solved clip, and its IK result with the clip's own ``k``."""
+    skeleton = stored.skeleton
     rotations = quat.make_continuous(quat.normalize(np.asarray(result.rotations, np.float64)), axis=0)
     motion = Motion(skeleton, stored.frame_time, stored.root_positions, rotations, translations)
     # what the source format can hold is what the decoder returns (and what metrics measure)
     motion = project_to_dofs(motion) if skeleton.source_format == "asf" else project_to_channels(motion)
+    k = stored.model.k
     return motion, IKResult(result.t[:, :k], result.rotations, result.status, result.residual, result.steps)
+
+
+def reconstruct_many(clips: list[Stored], ik_options: IKOptions | None = None) -> list[tuple[Motion, IKResult]]:
+    """:func:`reconstruct` of many clips: those of one skeleton tree, root chain, end points,
+    pose-model joints and form, ``k`` bucket and IK options are solved together
+    (:func:`jaxmoc.ik.solve_ik_clips`: their key frames in one solve, their frames in shared
+    chunks), the others (and clips of 2 frames or fewer) alone. Each clip's decode agrees with
+    its :func:`reconstruct` to the solve's float64 rounding."""
+    out: list = [None] * len(clips)
+    groups: dict = {}
+    for i, stored in enumerate(clips):
+        options = IKOptions(**stored.meta["ik"]) if ik_options is None else ik_options
+        if len(stored.root_positions) <= 2:
+            out[i] = reconstruct(stored, options)
+            continue
+        skeleton = stored.skeleton
+        key = (tuple(skeleton.parents.tolist()), tuple(skeleton.end_site_parents.tolist()), stored.end_points,
+               stored.chain, stored.model.joints, stored.model.form, geodesic_bucket(stored.model.k), options,
+               stored.translations is None)
+        groups.setdefault(key, []).append(i)
+    for key, members in groups.items():
+        options, bucket = key[7], key[6]
+        if len(members) == 1:
+            out[members[0]] = reconstruct(clips[members[0]], options)
+            continue
+        group = [clips[m] for m in members]
+        translations = [c.fk_translations() for c in group]
+        results = solve_ik_clips([c.model.padded(bucket) for c in group],
+                                 [Kinematics.from_skeleton(c.skeleton) for c in group], group[0].end_points,
+                                 [c.root_positions for c in group], [c.chain_rotations for c in group],
+                                 [c.targets for c in group], heights=[c.skeleton.height() for c in group],
+                                 fixed_joints=group[0].chain, options=options,
+                                 translations=None if key[8] else translations)
+        for m, stored, result, moved in zip(members, group, results, translations):
+            out[m] = _solved_motion(stored, result, moved)
+    return out
 
 
 def jmoc_bytes(data, path=None) -> tuple[bytes, object]:
@@ -230,7 +273,7 @@ def decode(data: bytes, path=None, ik_options: IKOptions | None = None, frames: 
     if meta["representation"] == "bounded":
         motion = motion_of(read_bounded(sections, meta, path), frames)
         return Decoded(motion, None, (), None, time.perf_counter() - start, meta)
-    stored = _read_sections_pga(sections, meta, path)
+    stored = read_pga_sections(sections, meta, path)
     if frames is not None:
         stored = stored.window(*frames)
     motion, result = reconstruct(stored, ik_options)
@@ -250,7 +293,7 @@ def validate(data: bytes, path=None) -> tuple[dict, dict]:
     if meta["representation"] == "bounded":
         read_bounded(sections, meta, path)
     else:
-        _read_sections_pga(sections, meta, path, synthesize_tracks=False)
+        read_pga_sections(sections, meta, path, synthesize_tracks=False)
     return sections, meta
 
 

@@ -39,7 +39,8 @@ from ..kinematics import Kinematics
 from ..pga import PoseModel
 from .start import CoarseToFine, ColdStart, GivenStart, StartStrategy
 
-__all__ = ["IKOptions", "IKResult", "IKSolver", "StepBudget", "dense_jacobian", "EndPointResidual", "Status", "solve_frames", "solve_ik",
+__all__ = ["IKOptions", "IKResult", "IKSolver", "StepBudget", "dense_jacobian", "EndPointResidual", "ClipResiduals", "Status",
+           "solve_frames", "solve_ik", "solve_ik_clips",
            "end_point_residual", "CONVERGED", "MAX_STEPS", "NONFINITE", "INVALID_TARGET"]
 
 
@@ -252,6 +253,46 @@ class EndPointResidual(eqx.Module):
         return self.kinematics.positions(root_p, rotations, translations)[np.asarray(self.end_points)]
 
 
+class ClipResiduals(eqx.Module):
+    """The IK residuals of ``G`` clips solved together, for frames that name their clip:
+    ``(t, (root_p, root_q, target, translations, clip)) -> (3E,)``, each frame
+    :func:`end_point_residual` with its clip's pose model, bone lengths and height.
+
+    Attributes:
+        model: a :class:`~jaxmoc.pga.PoseModel` whose arrays have a leading ``(G,)`` axis (the
+            clips' models, padded to one ``k``); kinematics: the same of a
+            :class:`~jaxmoc.kinematics.Kinematics` (one tree, each clip's offsets).
+        scales: ``(G,)`` each clip's skeleton height, file units.
+        end_points, fixed_joints, prior: what every clip shares (see :class:`EndPointResidual`).
+    """
+
+    model: PoseModel
+    kinematics: Kinematics
+    scales: jax.Array
+    end_points: tuple[int, ...] = eqx.field(static=True)
+    fixed_joints: tuple[int, ...] = eqx.field(static=True)
+    prior: float = eqx.field(static=True, default=0.0)
+
+    def clip(self, g):
+        """``(model, kinematics, scale)`` of clip ``g`` (a traced index)."""
+        def pick(a):
+            return a[g]
+
+        return jax.tree.map(pick, self.model), jax.tree.map(pick, self.kinematics), self.scales[g]
+
+    def __call__(self, t, frame):
+        root_p, root_q, target, translations, g = frame
+        model, kinematics, scale = self.clip(g)
+        return end_point_residual(t, model, kinematics, self.end_points, self.fixed_joints, scale, self.prior, root_p,
+                                  root_q, target, translations)
+
+    def end_positions(self, t, root_p, root_q, translations, g) -> jax.Array:
+        """``(E, 3)`` end-point positions of the pose ``t`` on one frame of clip ``g``."""
+        model, kinematics, _ = self.clip(g)
+        rotations = model.full_rotations(t, root_q, self.fixed_joints)
+        return kinematics.positions(root_p, rotations, translations)[np.asarray(self.end_points)]
+
+
 def dense_jacobian(residual):
     """``residual`` (an equinox Module ``(t, args) -> r``, ``t`` of shape ``(k,)``) whose JVP in ``t``
     is a dense Jacobian.
@@ -302,7 +343,7 @@ def _dense_call_jvp(primals, tangents):
 
 @eqx.filter_jit
 def solve_frames(residual: EndPointResidual, solver: IKSolver, max_steps, t0, root_p, root_q, targets,
-                 translations=None):
+                 translations=None, clips=None):
     """LM vmapped over a batch of frames: ``(C, k)`` starts -> ``(t (C, k), status (C,), steps (C,))``.
 
     Shapes: ``root_p (C, 3)``, ``root_q (C, F, 4)``, ``targets (C, E, 3)``, ``translations
@@ -310,18 +351,19 @@ def solve_frames(residual: EndPointResidual, solver: IKSolver, max_steps, t0, ro
     (data, see :class:`StepBudget`: one executable per shape and solver, whatever the budget).
     ``status`` holds :class:`Status` values. A frame with a non-finite target or root is solved
     against its own start pose (zero residual), so no NaN spreads, and reported ``INVALID_TARGET``.
+    With a :class:`ClipResiduals`, ``clips`` ``(C,)`` int names each frame's clip.
     """
     lm = solver.optimistix()
     budgets = jnp.broadcast_to(jnp.asarray(max_steps, jnp.int32), t0.shape[:1])
     valid = (jnp.all(jnp.isfinite(targets), axis=(-1, -2)) & jnp.all(jnp.isfinite(root_p), -1)
              & jnp.all(jnp.isfinite(root_q), axis=(-1, -2)))
 
-    def one(t_start, p, q, target, tr, ok, budget):
+    def one(t_start, p, q, target, tr, ok, budget, *clip):
         safe_p = jnp.where(ok, p, 0.0)
         safe_q = jnp.where(ok, q, jnp.array([1.0, 0.0, 0.0, 0.0], q.dtype))
-        safe_target = jnp.where(ok, target, residual.end_positions(t_start, safe_p, safe_q, tr))
+        safe_target = jnp.where(ok, target, residual.end_positions(t_start, safe_p, safe_q, tr, *clip))
         fn, jac = (dense_jacobian(residual), "fwd") if solver.jac == "dense" else (residual, solver.jac)
-        sol = optx.least_squares(fn, StepBudget(lm, budget), t_start, args=(safe_p, safe_q, safe_target, tr),
+        sol = optx.least_squares(fn, StepBudget(lm, budget), t_start, args=(safe_p, safe_q, safe_target, tr, *clip),
                                  max_steps=STEP_CAP, throw=False, options={"jac": jac})
         value = sol.value
         finite = jnp.all(jnp.isfinite(value))
@@ -333,14 +375,26 @@ def solve_frames(residual: EndPointResidual, solver: IKSolver, max_steps, t0, ro
         return value, status, sol.stats["num_steps"]
 
     tr_axis = None if translations is None else 0
-    return jax.vmap(one, in_axes=(0, 0, 0, 0, tr_axis, 0, 0))(t0, root_p, root_q, targets, translations, valid,
-                                                              budgets)
+    clip = () if clips is None else (clips,)
+    return jax.vmap(one, in_axes=(0, 0, 0, 0, tr_axis, 0, 0) + (0,) * len(clip))(
+        t0, root_p, root_q, targets, translations, valid, budgets, *clip)
 
 
-def _finish(residual: EndPointResidual, t, root_p, root_q, targets, translations):
-    """Local rotations ``(C, J, 4)`` of the solved poses and their RMS end-point distance ``(C,)``."""
-    rotations = residual.model.full_rotations(t, root_q, residual.fixed_joints)
-    positions = residual.kinematics.positions(root_p, rotations, translations)[..., np.asarray(residual.end_points), :]
+def _finish(residual: EndPointResidual, t, root_p, root_q, targets, translations, clips=None):
+    """Local rotations ``(C, J, 4)`` of the solved poses and their RMS end-point distance ``(C,)``
+    (``clips``: each frame's clip, with a :class:`ClipResiduals`)."""
+    if clips is not None:
+        def one(t, p, q, tr, g):
+            model, kinematics, _ = residual.clip(g)
+            rotations = model.full_rotations(t, q, residual.fixed_joints)
+            return rotations, kinematics.positions(p, rotations, tr)
+
+        rotations, positions = jax.vmap(one, in_axes=(0, 0, 0, None if translations is None else 0, 0))(
+            t, root_p, root_q, translations, clips)
+    else:
+        rotations = residual.model.full_rotations(t, root_q, residual.fixed_joints)
+        positions = residual.kinematics.positions(root_p, rotations, translations)
+    positions = positions[..., np.asarray(residual.end_points), :]
     return rotations, jnp.sqrt(jnp.mean(jnp.sum((positions - targets) ** 2, -1), -1))
 
 
@@ -418,25 +472,41 @@ def _in_solve_dtype(tree):
 def _solve_ik(model, kinematics, end_points, root_positions, root_rotations, targets, height, fixed_joints, options,
               t0, translations) -> IKResult:
     """:func:`solve_ik` in :data:`SOLVE_DTYPE` (called with 64-bit types enabled)."""
+    residual = EndPointResidual(model, kinematics, tuple(int(e) for e in end_points),
+                                tuple(int(j) for j in fixed_joints), float(height), options.prior)
+    return _drive(residual, options, model.k, *_frames_in_solve_dtype(root_positions, root_rotations, targets,
+                                                                       translations), t0)
+
+
+def _frames_in_solve_dtype(root_positions, root_rotations, targets, translations) -> tuple:
+    """The per-frame arrays as the solve takes them: NumPy in :data:`SOLVE_DTYPE`, root rotations
+    ``(T, F, 4)``."""
     F = SOLVE_DTYPE
-    root_positions = np.asarray(root_positions, F)
     root_rotations = np.asarray(root_rotations, F)
     if root_rotations.ndim == 2:
         root_rotations = root_rotations[:, None, :]
-    targets = np.asarray(targets, F)
-    translations = None if translations is None else np.asarray(translations, F)
+    return (np.asarray(root_positions, F), root_rotations, np.asarray(targets, F),
+            None if translations is None else np.asarray(translations, F))
+
+
+def _drive(residual, options: IKOptions, k: int, root_positions, root_rotations, targets, translations, t0=None,
+           clips=None, segments=None) -> IKResult:
+    """The solve of every frame (see :func:`solve_ik`): ``residual`` an :class:`EndPointResidual`,
+    or a :class:`ClipResiduals` with ``clips`` (each frame's clip) and ``segments`` (each clip's
+    ``(start, stop)`` frames, every clip of more than 2 frames)."""
+    F = SOLVE_DTYPE
     n = targets.shape[0]
-    residual = EndPointResidual(model, kinematics, tuple(int(e) for e in end_points),
-                                tuple(int(j) for j in fixed_joints), float(height), options.prior)
     solver = options.solver()
     # One executable per chunk size serves every stage (the step budget is an argument): tracing an
     # optimistix solve costs seconds, and the persistent compilation cache cannot skip it.
     chunk = min(options.chunk, length_bucket(n, 64))  # powers of two: a short clip does not compile a 512-frame solve
     compiled = {}
+    suffix = "" if clips is None else ".clips"
+    extra = [] if clips is None else [np.asarray(clips, np.int32)]
 
     def run(name, body, static, *arrays):
         if name not in compiled:
-            compiled[name] = _compiled(name, body, residual, arrays, static)
+            compiled[name] = _compiled(name + suffix, body, residual, arrays, static)
         return compiled[name](*arrays)
 
     def solve_chunk(r, *arrays):
@@ -448,10 +518,10 @@ def _solve_ik(model, kinematics, end_points, root_positions, root_rotations, tar
         budget = np.full((chunk,), max_steps, np.int32)
         return in_chunks(lambda *a: run("ik.solve_frames", solve_chunk, (solver,), budget, *a),
                         [np.asarray(start, F), pick(root_positions), pick(root_rotations), pick(targets),
-                         pick(translations)], chunk)
+                         pick(translations)] + [pick(a) for a in extra], chunk)
 
-    strategy = options.start(t0) if n > 2 or t0 is not None else ColdStart(options.max_steps)
-    start, max_steps, extra_steps = strategy(solve, n, model.k)
+    strategy = options.start(t0) if n > 2 or t0 is not None or clips is not None else ColdStart(options.max_steps)
+    start, max_steps, extra_steps = strategy(solve, n, k, segments)
     t, status, steps = solve(max_steps, start)
     steps = steps + extra_steps
     for _ in range(options.polish_rounds if options.refine_steps else 0):  # no steps: no round can change a frame
@@ -461,5 +531,59 @@ def _solve_ik(model, kinematics, end_points, root_positions, root_rotations, tar
         t[again], status[again], n_again = solve(options.refine_steps, t[again], again)
         steps[again] += n_again
     rotations, rms = in_chunks(lambda *a: run("ik.finish", _finish, (), *a),  # the solver plays no part
-                              [t, root_positions, root_rotations, targets, translations], chunk)
+                              [t, root_positions, root_rotations, targets, translations] + extra, chunk)
     return IKResult(t, rotations, status, rms, steps)
+
+
+def solve_ik_clips(models, kinematics, end_points: tuple[int, ...], root_positions, root_rotations, targets, *,
+                   heights, fixed_joints: tuple[int, ...] = (0,), options: IKOptions = IKOptions(),
+                   translations=None) -> list[IKResult]:
+    """:func:`solve_ik` of several clips of one skeleton structure in the same compiled solves:
+    every clip's key frames in one solve, then every frame of every clip in chunks of
+    ``options.chunk``, each frame with its own clip's pose model, bone lengths and height.
+
+    Args:
+        models: per clip a :class:`~jaxmoc.pga.PoseModel`, one ``k``, joint set and form;
+        kinematics: per clip a :class:`~jaxmoc.kinematics.Kinematics` of one tree.
+        root_positions, root_rotations, targets, translations (or None): per clip, as
+            :func:`solve_ik` takes them; every clip has more than 2 frames.
+        heights: per clip, the skeleton height in file units.
+
+    Returns one :class:`IKResult` per clip (NumPy). A frame's solve is the one :func:`solve_ik` of
+    its clip alone would run (the same start, the same steps), in another program: the poses agree
+    to the solve's float64 rounding (tested within 1e-4 cm).
+    """
+    count = len(models)
+    lengths = [int(np.shape(t)[0]) for t in targets]
+    if not count or not (len(kinematics) == len(root_positions) == len(root_rotations) == len(heights) == count
+                         == len(lengths)) or (translations is not None and len(translations) != count):
+        raise ValueError("give one model, kinematics, root trajectory, target set and height per clip")
+    if min(lengths) <= 2:
+        raise ValueError("every clip solved with others needs more than 2 frames (solve shorter ones with solve_ik)")
+    if len({(m.k, m.joints, m.form) for m in models}) != 1:
+        raise ValueError("the clips' pose models differ in k, joints or form: pad them to one k (PoseModel.padded)")
+    if len({(kin.level_joints, kin.level_parents, kin.end_site_parents) for kin in kinematics}) != 1:
+        raise ValueError("the clips' skeletons differ in structure: solve each structure's clips apart")
+    if _is_traced((models, kinematics, root_positions, root_rotations, targets, translations)):
+        raise TypeError("solve_ik_clips runs compiled executables on concrete arrays")
+    # the clip axis padded to a power of two (the last clip repeated): a few programs serve every count
+    padded = length_bucket(count, 2)
+    order = list(range(count)) + [count - 1] * (padded - count)
+
+    def stacked(modules):
+        return jax.tree.map(lambda *leaves: np.stack([np.asarray(leaves[i], SOLVE_DTYPE) for i in order]), *modules)
+
+    with jax.enable_x64(True):
+        residual = ClipResiduals(_in_solve_dtype(stacked(models)), _in_solve_dtype(stacked(kinematics)),
+                                 jnp.asarray(np.asarray(heights, SOLVE_DTYPE)[order]),
+                                 tuple(int(e) for e in end_points), tuple(int(j) for j in fixed_joints), options.prior)
+        frames = [_frames_in_solve_dtype(p, q, t, None if translations is None else translations[i])
+                  for i, (p, q, t) in enumerate(zip(root_positions, root_rotations, targets))]
+        joined = [None if parts[0] is None else np.concatenate(parts) for parts in zip(*frames)]
+        bounds = np.concatenate([[0], np.cumsum(lengths)])
+        clips = np.repeat(np.arange(count, dtype=np.int32), lengths)
+        result = _drive(residual, options, models[0].k, *joined, clips=clips,
+                        segments=list(zip(bounds[:-1].tolist(), bounds[1:].tolist())))
+    return [IKResult(result.t[a:b].astype(np.float32), result.rotations[a:b].astype(np.float32), result.status[a:b],
+                     result.residual[a:b].astype(np.float32), result.steps[a:b])
+            for a, b in zip(bounds[:-1], bounds[1:])]

@@ -18,9 +18,11 @@ __all__ = ["StartStrategy", "ColdStart", "GivenStart", "CoarseToFine", "interpol
 
 
 class StartStrategy(eqx.Module):
-    """Interface: ``strategy(solve, n, k) -> (t_start (n, k), max_steps, extra_steps)``."""
+    """Interface: ``strategy(solve, n, k, segments=None) -> (t_start (n, k), max_steps,
+    extra_steps)``; ``segments``: the ``(start, stop)`` frames of each clip when several are
+    solved together (a strategy that looks across frames keeps within each)."""
 
-    def __call__(self, solve, n: int, k: int):
+    def __call__(self, solve, n: int, k: int, segments=None):
         raise NotImplementedError
 
 
@@ -29,7 +31,7 @@ class ColdStart(StartStrategy):
 
     max_steps: int = eqx.field(static=True)
 
-    def __call__(self, solve, n: int, k: int):
+    def __call__(self, solve, n: int, k: int, segments=None):
         return np.zeros((n, k), np.float32), self.max_steps, 0
 
 
@@ -39,24 +41,36 @@ class GivenStart(StartStrategy):
     t0: np.ndarray
     max_steps: int = eqx.field(static=True)
 
-    def __call__(self, solve, n: int, k: int):
+    def __call__(self, solve, n: int, k: int, segments=None):
         return np.asarray(self.t0, np.float32), self.max_steps, 0
 
 
 class CoarseToFine(StartStrategy):
     """Every ``stride``-th frame (and the last) solved from ``t = 0`` with ``key_steps``, their
-    coordinates interpolated linearly to every frame, then ``refine_steps`` for all frames."""
+    coordinates interpolated linearly to every frame, then ``refine_steps`` for all frames.
+
+    ``segments`` (``(start, stop)`` pairs covering the ``n`` frames, default one) are clips solved
+    together: each has key frames of its own and interpolates between them alone, as it would
+    solved apart, and every clip's key frames go in one solve."""
 
     stride: int = eqx.field(static=True)
     key_steps: int = eqx.field(static=True)
     refine_steps: int = eqx.field(static=True)
 
-    def __call__(self, solve, n: int, k: int):
-        keys = np.unique(np.append(np.arange(0, n, self.stride), n - 1))
+    def __call__(self, solve, n: int, k: int, segments=None):
+        segments = [(0, n)] if segments is None else segments
+        per_clip = [start + np.unique(np.append(np.arange(0, stop - start, self.stride), stop - start - 1))
+                    for start, stop in segments]
+        keys = np.concatenate(per_clip)
         key_t, _, key_steps = solve(self.key_steps, np.zeros((len(keys), k), np.float32), keys)
         extra = np.zeros((n,), key_steps.dtype)
         extra[keys] = key_steps  # keys are unique
-        return interpolate_keys(key_t, keys, n), self.refine_steps, extra
+        start_t = np.empty((n, k), key_t.dtype)
+        first = 0
+        for (start, stop), clip_keys in zip(segments, per_clip):
+            start_t[start:stop] = interpolate_keys(key_t[first : first + len(clip_keys)], clip_keys - start, stop - start)
+            first += len(clip_keys)
+        return start_t, self.refine_steps, extra
 
 
 def interpolate_keys(key_t: np.ndarray, key_index: np.ndarray, n: int) -> np.ndarray:
