@@ -181,15 +181,17 @@ def _environment() -> str:
     """Versions, the device and a digest of jaxmoc's source: what else selects a program (read once)."""
     global _environment_text
     if _environment_text is None:
+        from importlib.metadata import version
+
         import equinox
         import jax
         import jaxlib
-        import lineax
-        import optimistix
 
         device = jax.devices()[0]
+        # the solver's libraries by their installed versions: importing them (0.3-0.8 s) is left
+        # to the programs that use them
         _environment_text = "|".join([
-            jax.__version__, jaxlib.__version__, equinox.__version__, lineax.__version__, optimistix.__version__,
+            jax.__version__, jaxlib.__version__, equinox.__version__, version("lineax"), version("optimistix"),
             device.platform, device.device_kind, source_digest()])
     return _environment_text
 

@@ -6,7 +6,7 @@ import numpy as np
 
 from . import metrics
 from .codec import Decoded, settings_of
-from .ik import CONVERGED
+from .ik.options import CONVERGED
 from .kinematics import motion_global_positions, reference_positions
 from .skeleton import Motion
 

@@ -119,10 +119,16 @@ inverse = conjugate
 def normalize(q: jax.Array) -> jax.Array:
     """Scale to unit norm. Shape ``(..., 4)``."""
     xp = array_namespace(q)
-    if xp is np and q.shape[-1:] == (4,):
+    if _numpy_quaternions(q):
         # the sum of squares in the order np.linalg.norm adds them (to the bit), without its copies
         return q / np.sqrt(_dot4(q, q))[..., None]
     return q / xp.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def _numpy_quaternions(q) -> bool:
+    """Whether ``q`` is a NumPy float32 or float64 array of quaternions: where :func:`_dot4` adds
+    as NumPy's reduction does (float16 reduces in float32; integers could overflow)."""
+    return isinstance(q, np.ndarray) and q.dtype in (np.float32, np.float64) and q.shape[-1:] == (4,)
 
 
 def _dot4(p: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -350,7 +356,7 @@ def make_continuous(q: jax.Array, axis: int = 0) -> jax.Array:
     """Flip signs along ``axis`` so that consecutive samples lie in the same hemisphere."""
     xp = array_namespace(q)
     q = xp.moveaxis(q, axis, 0)
-    if xp is np and q.ndim >= 2 and q.shape[-1] == 4:
+    if _numpy_quaternions(q) and q.ndim >= 2:
         # the same flips (the same bits) counted as a parity instead of multiplied out
         flipped = np.zeros(q.shape[:-1], bool)
         if len(q) > 1:

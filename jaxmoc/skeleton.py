@@ -7,6 +7,7 @@ distances in the file's own unit, public arrays in the file's joint order.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 
@@ -244,6 +245,11 @@ class Skeleton:
 
     def replace(self, **changes) -> "Skeleton":
         return dataclasses.replace(self, **changes)
+
+    def copy(self) -> "Skeleton":
+        """A skeleton equal to this one that shares nothing mutable with it (its arrays, the ASF extras)."""
+        return self.replace(parents=self.parents.copy(), offsets=self.offsets.copy(), end_sites=self.end_sites.copy(),
+                            end_site_parents=self.end_site_parents.copy(), asf=copy.deepcopy(self.asf))
 
 
 #: Frame times a motion may have, seconds: 100 kHz to a frame a minute (capture runs at 24 to 1000 fps).

@@ -154,40 +154,55 @@ def test_decodes_agree_across_cpu_code_paths(encoded, tmp_path):
     assert np.linalg.norm(other["arr_1"] - here[1], axis=-1).max() < PGA_IK_REPRODUCIBLE_CM
 
 
-def test_pga_ik_clips_are_solved_together_as_each_alone():
+def test_pga_ik_clips_are_solved_together_as_each_alone(monkeypatch):
     """PGA/IK clips of one skeleton structure share their IK solves (``reconstruct_many``): each
     frame with its own clip's pose model, bone lengths and height, each clip's key frames its own.
-    The version-1 fixture and a copy with its geodesics in another order and its bones 10 % longer
-    (another model, another skeleton and height, the same structure) decode as each does alone,
-    and a batch of PGA/IK files gives each file's own decode."""
+    The version-1 fixture (256 frames) and its first 200 frames with the geodesics in another order
+    and bones 10 % longer (another model, skeleton and height, the same structure) go through one
+    joint solve and decode as each does alone; a batch of PGA/IK files gives each file's decode."""
     import dataclasses
 
     from jaxmoc.codec.decoder import read, reconstruct, reconstruct_many
+    from jaxmoc.ik import solve as ik_solve
     from jaxmoc.ik import solve_ik_clips
 
+    joint_solves = []
+
+    def counted(models, *args, **kwargs):
+        joint_solves.append(len(models))
+        return solve_ik_clips(models, *args, **kwargs)
+
+    monkeypatch.setattr(ik_solve, "solve_ik_clips", counted)
     data = (ROOT / "tests" / "data" / "v1_walk_256.jmoc").read_bytes()
     stored = read(data)
     model = stored.model
     other_model = dataclasses.replace(model, geodesics=np.asarray(model.geodesics)[::-1],
                                       variances=np.asarray(model.variances)[::-1])
     longer = stored.skeleton.replace(offsets=stored.skeleton.offsets * 1.1, end_sites=stored.skeleton.end_sites * 1.1)
-    # the whole fixture twice: alone, each solves in the program of the fixture's own decode (test_bounded)
-    clips = [stored, dataclasses.replace(stored, model=other_model, skeleton=longer)]
+    # 129-256 frames: alone, each solves in the program of the fixture's own decode (test_bounded)
+    clips = [stored, dataclasses.replace(stored.window(0, 200), model=other_model, skeleton=longer)]
     together = reconstruct_many(clips)
+    assert joint_solves == [2]
     for clip, (motion, result) in zip(clips, together):
         alone, alone_result = reconstruct(clip)
+        assert motion.num_frames == clip.root_positions.shape[0]
         cm = clip.skeleton.cm_per_unit
         gap = np.linalg.norm(reference_positions(motion) - reference_positions(alone), axis=-1).max() * cm
         assert gap < 1e-4, gap
-        assert np.array_equal(result.status, alone_result.status)
+        assert np.array_equal(result.status, alone_result.status) and np.array_equal(result.steps, alone_result.steps)
         np.testing.assert_allclose(result.t, alone_result.t, atol=1e-4)
-    # the longer bones were used: the second clip's decode is not the first model's on the plain skeleton
-    plain, _ = reconstruct(dataclasses.replace(stored, model=other_model))
-    assert np.abs(reference_positions(plain) - reference_positions(together[1][0])).max() > 0.1
     batch = jaxmoc.decode_batch([data, data[:]], positions=True)
+    assert joint_solves == [2, 2]
     motion = decode(data).motion
     for i in range(2):
         _same_rotations(batch["rotations"][i], motion.rotations)
         assert np.abs(batch["positions"][i] - reference_positions(motion)).max() * motion.skeleton.cm_per_unit < 1e-3
-    with pytest.raises(ValueError, match="more than 2 frames"):
-        solve_ik_clips([model], [None], (), [np.zeros((2, 3))], [np.zeros((2, 4))], [np.zeros((2, 1, 3))], heights=[1.0])
+    frames = [np.zeros((5, 3))] * 2
+    for change, match in ((dict(root_positions=[np.zeros((2, 3))] * 2, root_rotations=[np.zeros((2, 4))] * 2,
+                                targets=[np.zeros((2, 1, 3))] * 2), "more than 2 frames"),
+                          (dict(root_positions=[np.zeros((5, 3)), np.zeros((6, 3))]), "differ in length"),
+                          (dict(translations=[np.zeros((5, 2, 3)), None]), "every clip or for none")):
+        arguments = dict(root_positions=frames, root_rotations=[np.zeros((5, 4))] * 2,
+                         targets=[np.zeros((5, 1, 3))] * 2, translations=None) | change
+        with pytest.raises(ValueError, match=match):
+            solve_ik_clips([model] * 2, [None] * 2, (), heights=[1.0] * 2, **arguments)

@@ -264,7 +264,7 @@ def test_varint_round_trip(values):
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.lists(st.sampled_from([0x00, 0x01, 0x7f, 0x80, 0x81, 0xff]), max_size=60), st.integers(0, 3))
+@given(st.lists(st.sampled_from([0x00, 0x01, 0x7f, 0x80, 0x81, 0xff]), max_size=60), st.integers(-2, 3))
 def test_the_short_varint_path_decodes_as_the_general_one(chosen, less):
     """Streams of mostly one-byte varints take a shorter path (:func:`_short_varints`): on any
     bytes, what it decodes is what the general path decodes, and it leaves every stream that is

@@ -198,6 +198,24 @@ def test_the_version_4_error_bounded_fixture_decodes_as_when_written():
     assert worst_error_cm(positions, reference_positions(walk), decoded.skeleton.cm_per_unit) <= 1.0
 
 
+def test_decoding_an_error_bounded_file_never_imports_the_ik_solver(tmp_path):
+    """A new process that decodes an error-bounded file and writes its BVH leaves optimistix and
+    lineax unimported: they take 0.3-0.8 s to import, and such a file has no IK."""
+    import os
+    import subprocess
+    import sys
+
+    script = ("import sys, jaxmoc; jaxmoc.enable_compilation_cache(); m = jaxmoc.decompress(sys.argv[1]); "
+              "jaxmoc.save(m, sys.argv[2]); "
+              "print(sorted(n for n in ('optimistix', 'lineax', 'jaxmoc.ik.solve') if n in sys.modules), m.num_frames)")
+    # the run's own caches (tests/conftest.py), so the subprocess loads the decoding program
+    env = dict(os.environ, JAXMOC_CACHE=os.environ.get("JAXMOC_CACHE", str(ROOT / ".jax_cache")))
+    out = subprocess.run([sys.executable, "-c", script, str(ROOT / "tests" / "data" / "v4_walk_200_bounded.jmoc"),
+                          str(tmp_path / "decoded.bvh")], capture_output=True, text=True, timeout=300, env=env)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["[]", "200"] and (tmp_path / "decoded.bvh").stat().st_size > 0, out.stdout
+
+
 def test_the_version_2_error_bounded_fixture_decodes_as_before():
     """An error-bounded file written before format version 4 (tests/data: the walk's first 200
     frames at 1 cm, rotations in the tangent-space "quaternion" space), written and decoded by the
@@ -351,8 +369,9 @@ def test_each_decode_has_a_skeleton_of_its_own(encoded, name):
     from jaxmoc.codec import header
 
     data = encoded[name, 1.0][2].data
+    hits = header._parsed_skeleton.cache_info().hits
     first, second = jaxmoc.decompress(data).skeleton, jaxmoc.decompress(data).skeleton
-    assert header._parsed_skeleton.cache_info().hits >= 1
+    assert header._parsed_skeleton.cache_info().hits >= hits + 1  # the second decode's parse was kept
     for field in ("parents", "offsets", "end_sites", "end_site_parents"):
         a, b = getattr(first, field), getattr(second, field)
         assert np.array_equal(a, b) and not np.shares_memory(a, b)
@@ -364,7 +383,6 @@ def test_each_decode_has_a_skeleton_of_its_own(encoded, name):
         first.asf["axis_quaternions"][bone] = 0.0
         fresh = jaxmoc.decompress(data).skeleton.asf
         assert fresh["dofs"][bone] and np.any(fresh["axis_quaternions"][bone])
-
 
 
 @pytest.mark.parametrize("frames", [(0, 1), (600, 640), (1200, 1247)])

@@ -153,8 +153,12 @@ def test_numpy_normalize_and_make_continuous_keep_the_reductions_bits(shape, axi
     rng = np.random.default_rng(shape[0])
     q = (rng.normal(size=shape) * 10.0 ** rng.uniform(-3, 3, shape[:-1] + (1,))).astype(dtype)
     q[rng.random(shape) < 0.05] = 0.0
-    norm = q / np.linalg.norm(q, axis=-1, keepdims=True) if q.size else q
-    assert np.array_equal(quat.normalize(q), norm, equal_nan=True) and quat.normalize(q).dtype == dtype
+    if q.ndim >= 2 and q.shape[0] >= 9:  # exact ties: consecutive quaternions whose dot product is 0 or -0
+        q[3:9] = np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, -1, 0], [0, 0, 0, 0], [-1, 0, 0, 0], [0, 0, 0, 1]],
+                          dtype).reshape((6,) + (1,) * (q.ndim - 2) + (4,))
+    with np.errstate(invalid="ignore"):  # a zero quaternion normalizes to NaN, in both
+        norm = q / np.linalg.norm(q, axis=-1, keepdims=True) if q.size else q
+        assert np.array_equal(quat.normalize(q), norm, equal_nan=True) and quat.normalize(q).dtype == dtype
     if q.ndim == 1:
         return  # one quaternion: no track to make continuous
     moved = np.moveaxis(q, axis, 0)
@@ -163,3 +167,12 @@ def test_numpy_normalize_and_make_continuous_keep_the_reductions_bits(shape, axi
     expected = np.moveaxis(moved * np.cumprod(flips, axis=0), 0, axis)
     out = quat.make_continuous(q, axis)
     assert out.dtype == expected.dtype and np.array_equal(out.view(np.uint8), expected.view(np.uint8))
+
+
+def test_normalize_of_other_inputs_takes_the_general_path():
+    """Lists, float16 (NumPy reduces it in float32) and integers normalize as ``np.linalg.norm`` does."""
+    np.testing.assert_allclose(quat.normalize([1.0, 2.0, 2.0, 4.0]), np.array([1, 2, 2, 4]) / 5.0)
+    half = np.random.default_rng(1).normal(size=(50, 4)).astype(np.float16)
+    assert np.array_equal(quat.normalize(half), half / np.linalg.norm(half, axis=-1, keepdims=True))
+    big = np.full((2, 4), 2**62, np.int64)
+    np.testing.assert_allclose(quat.normalize(big), np.full((2, 4), 0.5))

@@ -8,13 +8,14 @@ import dataclasses
 import math
 import os
 import time
+import typing
 
 import numpy as np
 
 from .. import quaternions as quat
 from ..bitstream import container_version, decode_varints
 from ..errors import JaxmocError, JmocFormatError
-from ..ik import IKOptions, IKResult, solve_ik, solve_ik_clips
+from ..ik.options import IKOptions, IKResult
 from ..io.asfamc import project_to_dofs
 from ..io.bvh import project_to_channels
 from ..kinematics import Kinematics
@@ -191,6 +192,8 @@ def reconstruct(stored: Stored, ik_options: IKOptions | None = None, t0=None) ->
     bucket = geodesic_bucket(k)
     if t0 is not None:
         t0 = np.pad(np.asarray(t0, np.float32), ((0, 0), (0, bucket - t0.shape[1])))
+    from ..ik.solve import solve_ik  # here: decoding error-bounded files never imports the solver
+
     result = solve_ik(stored.model.padded(bucket), kin, stored.end_points, stored.root_positions,
                       stored.chain_rotations, stored.targets, height=skeleton.height(), fixed_joints=stored.chain,
                       options=options, t0=t0,
@@ -209,6 +212,20 @@ def _solved_motion(stored: Stored, result: IKResult, translations) -> tuple[Moti
     return motion, IKResult(result.t[:, :k], result.rotations, result.status, result.residual, result.steps)
 
 
+class _SolvedTogether(typing.NamedTuple):
+    """What clips must share for :func:`reconstruct_many` to solve them together."""
+
+    parents: tuple
+    end_site_parents: tuple
+    end_points: tuple
+    chain: tuple
+    model_joints: tuple
+    form: str
+    k_bucket: int
+    options: IKOptions
+    translations: bool
+
+
 def reconstruct_many(clips: list[Stored], ik_options: IKOptions | None = None) -> list[tuple[Motion, IKResult]]:
     """:func:`reconstruct` of many clips: those of one skeleton tree, root chain, end points,
     pose-model joints and form, ``k`` bucket and IK options are solved together
@@ -223,23 +240,24 @@ def reconstruct_many(clips: list[Stored], ik_options: IKOptions | None = None) -
             out[i] = reconstruct(stored, options)
             continue
         skeleton = stored.skeleton
-        key = (tuple(skeleton.parents.tolist()), tuple(skeleton.end_site_parents.tolist()), stored.end_points,
-               stored.chain, stored.model.joints, stored.model.form, geodesic_bucket(stored.model.k), options,
-               stored.translations is None)
+        key = _SolvedTogether(tuple(skeleton.parents.tolist()), tuple(skeleton.end_site_parents.tolist()),
+                              stored.end_points, stored.chain, stored.model.joints, stored.model.form,
+                              geodesic_bucket(stored.model.k), options, stored.translations is not None)
         groups.setdefault(key, []).append(i)
     for key, members in groups.items():
-        options, bucket = key[7], key[6]
         if len(members) == 1:
-            out[members[0]] = reconstruct(clips[members[0]], options)
+            out[members[0]] = reconstruct(clips[members[0]], key.options)
             continue
+        from ..ik.solve import solve_ik_clips
+
         group = [clips[m] for m in members]
         translations = [c.fk_translations() for c in group]
-        results = solve_ik_clips([c.model.padded(bucket) for c in group],
-                                 [Kinematics.from_skeleton(c.skeleton) for c in group], group[0].end_points,
+        results = solve_ik_clips([c.model.padded(key.k_bucket) for c in group],
+                                 [Kinematics.from_skeleton(c.skeleton) for c in group], key.end_points,
                                  [c.root_positions for c in group], [c.chain_rotations for c in group],
                                  [c.targets for c in group], heights=[c.skeleton.height() for c in group],
-                                 fixed_joints=group[0].chain, options=options,
-                                 translations=None if key[8] else translations)
+                                 fixed_joints=key.chain, options=key.options,
+                                 translations=translations if key.translations else None)
         for m, stored, result, moved in zip(members, group, results, translations):
             out[m] = _solved_motion(stored, result, moved)
     return out

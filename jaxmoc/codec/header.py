@@ -10,7 +10,6 @@ uses the section's first ``k`` geodesics.
 
 from __future__ import annotations
 
-import copy
 import functools
 import math
 
@@ -300,24 +299,30 @@ def skeleton_text(skeleton: Skeleton) -> str:
 def parse_skeleton_text(text: str, source_format: str, cm_per_unit: float, path, offset: int) -> Skeleton:
     """The inverse of :func:`skeleton_text`; errors name the ``SKEL`` section's offset.
 
-    The files of a library share a few skeletons: each text is parsed once a process (an ASF
-    skeleton took 8 ms, longer than decoding its 141 frames) and every call gets a copy of its own
-    (its arrays and ASF extras), so that changing one decode's skeleton changes no other."""
+    The files of a library share a few skeletons: each text with a unit in centimetres is parsed
+    once a process (an ASF skeleton took 8 ms, longer than decoding its 141 frames) and every call
+    gets a copy of its own (:meth:`Skeleton.copy`), so that changing one decode's skeleton changes
+    no other."""
+    # a number: no unit to guess, so no warning a cached parse would not repeat
+    number = isinstance(cm_per_unit, (int, float)) and not isinstance(cm_per_unit, bool)
     try:
-        skeleton = _parsed_skeleton(text, source_format, float(cm_per_unit))
+        if not number:
+            return _parse_skeleton(text, source_format, cm_per_unit)
+        return _parsed_skeleton(text, source_format, float(cm_per_unit)).copy()
     except Exception as e:  # any reader error is a corrupt section here, reported at its offset
         raise JmocFormatError(path, offset, f"skeleton section is invalid: {e}") from None
-    return skeleton.replace(parents=skeleton.parents.copy(), offsets=skeleton.offsets.copy(),
-                            end_sites=skeleton.end_sites.copy(), end_site_parents=skeleton.end_site_parents.copy(),
-                            asf=copy.deepcopy(skeleton.asf))
+
+
+def _parse_skeleton(text: str, source_format: str, cm_per_unit) -> Skeleton:
+    if source_format == "asf":
+        return parse_asf(text, None, cm_per_unit)
+    return parse_hierarchy(text, None, cm_per_unit)
 
 
 @functools.lru_cache(maxsize=64)
 def _parsed_skeleton(text: str, source_format: str, cm_per_unit: float) -> Skeleton:
-    """The skeleton of a ``SKEL`` text (the unit given: no guess, so no warning to repeat)."""
-    if source_format == "asf":
-        return parse_asf(text, None, cm_per_unit)
-    return parse_hierarchy(text, None, cm_per_unit)
+    """The skeleton of a ``SKEL`` text with its unit given (kept: copy it before handing it on)."""
+    return _parse_skeleton(text, source_format, cm_per_unit)
 
 
 def read_skeleton(sections: dict, meta: dict, path) -> Skeleton:

@@ -330,14 +330,17 @@ WINDOW_BATCH = 64
 SMALL_BATCH = 16
 
 
-def call_batch(count: int) -> int:
+def call_batch(count: int, reduced: bool = False) -> int:
     """Windows per call for ``count`` windows still to decode: 1, :data:`SMALL_BATCH` or
     :data:`WINDOW_BATCH`, for the least time measured (2-core CPU, 64-frame windows): a call of
-    one window took 1.1-1.5 ms, of 16 1.9-2.5 ms (7.3 ms for an ASF skeleton, whose
-    reduction to its dofs is trigonometry), of 64 4.6-5.5 ms (14 ms). So up to 3 windows go
-    one a call (the 3 tiles of a 141-frame ASF clip: 4.4 ms, not 7.3), up to twice
-    :data:`SMALL_BATCH` in calls of 16 (the 20 tiles of a 1247-frame clip: 2 calls, not one of 64)."""
-    return 1 if count <= 3 else SMALL_BATCH if count <= 2 * SMALL_BATCH else WINDOW_BATCH
+    one window took 1.1-1.5 ms, of 16 1.9-2.5 ms, of 64 4.6-5.5 ms; where joints are
+    ``reduced`` to fewer than three angles (ASF skeletons: Euler angles, trigonometry) 1.5, 7.3
+    and 14 ms. So up to twice :data:`SMALL_BATCH` windows go in calls of 16 (the 20 tiles of a
+    1247-frame clip: 2 calls, 3.7 ms, not one of 64, 5.0), and with reduced joints up to 3 go one
+    a call (the 3 tiles of a 141-frame ASF clip: 4.4 ms, not 7.3)."""
+    if count == 1 or (reduced and count <= 3):
+        return 1
+    return SMALL_BATCH if count <= 2 * SMALL_BATCH else WINDOW_BATCH
 
 
 def run(store: TrackStore, clips, starts, window: int, positions: bool = False, batch: int | None = None) -> dict:
@@ -352,7 +355,7 @@ def run(store: TrackStore, clips, starts, window: int, positions: bool = False, 
     out: dict = {}
     at = 0
     while at < count:
-        size = call_batch(count - at) if batch is None else batch
+        size = call_batch(count - at, bool(store.structure.patterns)) if batch is None else batch
         c, s = clips[at : at + size], starts[at : at + size]
         c, s = np.pad(c, (0, size - len(c))), np.pad(s, (0, size - len(s)))
         gathered = gather_rows(store.arrays, store.rows, store.lengths, c, s, window, store.structure.levels)

@@ -6,7 +6,7 @@ import dataclasses
 import math
 
 from ..errors import InvalidSettingsError
-from ..ik import IKOptions
+from ..ik.options import IKOptions
 
 __all__ = ["CodecSettings", "settings_of"]
 

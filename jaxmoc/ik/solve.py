@@ -21,137 +21,24 @@ standard deviations and ``lambda`` an optional pull toward the mean pose. The pa
 
 from __future__ import annotations
 
-import dataclasses
-import enum
 import functools
-import math
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import lineax as lx
 import optimistix as optx
 from jax.custom_derivatives import SymbolicZero
 
 from ..cache import in_chunks, length_bucket, module_executable
 from ..kinematics import Kinematics
 from ..pga import PoseModel
-from .start import CoarseToFine, ColdStart, GivenStart, StartStrategy
+from .options import CONVERGED, INVALID_TARGET, MAX_STEPS, NONFINITE, STEP_CAP, IKOptions, IKResult, IKSolver, Status
+from .start import ColdStart
 
 __all__ = ["IKOptions", "IKResult", "IKSolver", "StepBudget", "dense_jacobian", "EndPointResidual", "ClipResiduals", "Status",
            "solve_frames", "solve_ik", "solve_ik_clips",
            "end_point_residual", "CONVERGED", "MAX_STEPS", "NONFINITE", "INVALID_TARGET"]
-
-
-class Status(enum.IntEnum):
-    """Per-frame outcome of a solve (the values stored in :attr:`IKResult.status`)."""
-
-    CONVERGED = 0
-    MAX_STEPS = 1  # the step budget ran out first
-    NONFINITE = 2  # the solve produced NaN or inf; the frame keeps its start
-    INVALID_TARGET = 3  # a NaN target or root frame: solved against itself, reported, never spread
-
-    def describe(self) -> str:
-        return self.name.lower().replace("_", " ")
-
-
-CONVERGED, MAX_STEPS, NONFINITE, INVALID_TARGET = Status
-
-#: The most LM steps one solve can take: the loop's static bound. Budgets are arrays below it.
-STEP_CAP = 1000
-#: The most polish rounds, frames per compiled solve and key-frame spacing options may name.
-POLISH_CAP, CHUNK_CAP, STRIDE_CAP = 100, 4096, 1 << 24
-#: The Jacobian modes and linear solvers the solve knows.
-JACOBIANS, LINEAR_SOLVERS = ("dense", "fwd", "bwd"), ("cholesky", "qr")
-
-
-@dataclasses.dataclass(frozen=True)
-class IKOptions:
-    """Settings of the IK solve (hashable: they select the compiled executable).
-
-    Attributes:
-        rtol, atol: Levenberg-Marquardt tolerances (on ``t`` and on residuals in skeleton heights).
-        max_steps: step budget of a cold solve (from ``t = 0``) or of a solve from a given ``t0``.
-        prior: ``lambda``, weight of the pull toward the mean pose (0: none).
-        stride: coarse-to-fine key-frame spacing; 1 solves every frame from ``t = 0``.
-        refine_steps: step budget of the refinement of all frames after interpolation (every
-            budget is an argument of one executable, :class:`StepBudget`).
-        chunk: frames per compiled solve (the last chunk is padded).
-        jac: ``"dense"`` (the default for new files: the Jacobian built by forward mode, then used as
-            a matrix; see :func:`dense_jacobian`), or optimistix's own ``"fwd"`` (the linearized
-            function, what files before it store) or ``"bwd"`` (reverse mode).
-        linear_solver: ``"cholesky"`` (normal equations, k x k) or ``"qr"`` (optimistix's default).
-        key_steps: step budget of the key-frame solve in coarse-to-fine mode; a key frame still
-            unconverged then goes on converging in the refinement. 10 for new files (files before
-            store 15): measured faster and no worse, the decoded d 4.01 against 4.23 on the walk,
-            3.89 against 4.14 on 05_20 and 6.04 against 6.08 on 94_01 (k = 12, same files).
-        polish_rounds: after the refinement, up to this many more rounds of ``refine_steps``
-            for the frames that have not converged yet (only those frames are solved again).
-    """
-
-    rtol: float = 1e-4
-    atol: float = 1e-5
-    max_steps: int = 100
-    prior: float = 0.0
-    stride: int = 8
-    refine_steps: int = 3
-    chunk: int = 256
-    jac: str = "dense"
-    linear_solver: str = "cholesky"
-    key_steps: int = 10
-    polish_rounds: int = 0
-
-    def __post_init__(self):
-        # a file's header sets these: each is checked here, so a forged one is an error, not a hang
-        for name, low, high in (("max_steps", 0, STEP_CAP), ("key_steps", 0, STEP_CAP), ("refine_steps", 0, STEP_CAP),
-                                ("stride", 0, STRIDE_CAP), ("chunk", 1, CHUNK_CAP), ("polish_rounds", 0, POLISH_CAP)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not low <= value <= high:
-                raise ValueError(f"IKOptions.{name} must be an integer from {low} to {high}, got {value!r}")
-        for name, positive in (("rtol", True), ("atol", True), ("prior", False)):
-            value = getattr(self, name)
-            if (isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or not math.isfinite(value)
-                    or not (value > 0 if positive else value >= 0)):
-                raise ValueError(f"IKOptions.{name} must be a finite number {'above' if positive else 'from'} 0, "
-                                 f"got {value!r}")
-        self.solver()  # the Jacobian mode and linear solver: checked where they are used
-
-    def solver(self) -> "IKSolver":
-        """The solver these options describe (what selects the compiled solve)."""
-        return IKSolver(self.rtol, self.atol, self.linear_solver, self.jac)
-
-    def start(self, t0=None) -> StartStrategy:
-        """The start strategy: ``t0`` when given, else coarse to fine (``stride > 1``) or cold."""
-        if t0 is not None:
-            return GivenStart(t0, self.max_steps)
-        if self.stride <= 1:
-            return ColdStart(self.max_steps)
-        return CoarseToFine(self.stride, self.key_steps, self.refine_steps)
-
-
-class IKSolver(eqx.Module):
-    """Levenberg-Marquardt as the IK uses it: tolerances, the linear solve, the Jacobian's mode.
-
-    Attributes:
-        rtol, atol: optimistix tolerances (on ``t`` and on residuals in skeleton heights).
-        linear_solver: ``"cholesky"`` (normal equations, ``k x k``) or ``"qr"``.
-        jac: ``"dense"``, ``"fwd"`` or ``"bwd"`` (see :class:`IKOptions`).
-    """
-
-    rtol: float = eqx.field(static=True, default=1e-4)
-    atol: float = eqx.field(static=True, default=1e-5)
-    linear_solver: str = eqx.field(static=True, default="cholesky")
-    jac: str = eqx.field(static=True, default="dense")
-
-    def __check_init__(self):
-        for name, known in (("jac", JACOBIANS), ("linear_solver", LINEAR_SOLVERS)):
-            if getattr(self, name) not in known:
-                raise ValueError(f"{name} must be one of {', '.join(map(repr, known))}, got {getattr(self, name)!r}")
-
-    def optimistix(self) -> optx.LevenbergMarquardt:
-        linear = lx.Normal(lx.Cholesky()) if self.linear_solver == "cholesky" else lx.QR()
-        return optx.LevenbergMarquardt(rtol=self.rtol, atol=self.atol, linear_solver=linear)
 
 
 class StepBudget(optx.AbstractLeastSquaresSolver):
@@ -194,25 +81,6 @@ class StepBudget(optx.AbstractLeastSquaresSolver):
 
     def postprocess(self, fn, y, aux, args, options, state, tags, result):
         return self.solver.postprocess(fn, y, aux, args, options, state[0], tags, result)
-
-
-class IKResult(eqx.Module):
-    """Per-frame output of :func:`solve_ik`.
-
-    Attributes:
-        t: ``(T, k)`` geodesic coordinates.
-        rotations: ``(T, J, 4)`` local rotations of every joint (root from the given trajectory).
-        status: ``(T,)`` int :class:`Status` values: 0 converged, 1 max steps reached, 2 non-finite,
-            3 invalid target.
-        residual: ``(T,)`` RMS end-joint distance to the targets, file units.
-        steps: ``(T,)`` LM steps taken (cold solve for key frames plus refinement).
-    """
-
-    t: jax.Array
-    rotations: jax.Array
-    status: jax.Array
-    residual: jax.Array
-    steps: jax.Array
 
 
 def end_point_residual(t, model: PoseModel, kin: Kinematics, end_points: tuple[int, ...], fixed_joints, scale: float,
@@ -286,11 +154,16 @@ class ClipResiduals(eqx.Module):
         return end_point_residual(t, model, kinematics, self.end_points, self.fixed_joints, scale, self.prior, root_p,
                                   root_q, target, translations)
 
-    def end_positions(self, t, root_p, root_q, translations, g) -> jax.Array:
-        """``(E, 3)`` end-point positions of the pose ``t`` on one frame of clip ``g``."""
+    def pose(self, t, root_p, root_q, translations, g) -> tuple[jax.Array, jax.Array]:
+        """Local rotations ``(J, 4)`` and every point's position ``(M, 3)`` of the pose ``t`` on one
+        frame of clip ``g``."""
         model, kinematics, _ = self.clip(g)
         rotations = model.full_rotations(t, root_q, self.fixed_joints)
-        return kinematics.positions(root_p, rotations, translations)[np.asarray(self.end_points)]
+        return rotations, kinematics.positions(root_p, rotations, translations)
+
+    def end_positions(self, t, root_p, root_q, translations, g) -> jax.Array:
+        """``(E, 3)`` end-point positions of the pose ``t`` on one frame of clip ``g``."""
+        return self.pose(t, root_p, root_q, translations, g)[1][np.asarray(self.end_points)]
 
 
 def dense_jacobian(residual):
@@ -384,12 +257,7 @@ def _finish(residual: EndPointResidual, t, root_p, root_q, targets, translations
     """Local rotations ``(C, J, 4)`` of the solved poses and their RMS end-point distance ``(C,)``
     (``clips``: each frame's clip, with a :class:`ClipResiduals`)."""
     if clips is not None:
-        def one(t, p, q, tr, g):
-            model, kinematics, _ = residual.clip(g)
-            rotations = model.full_rotations(t, q, residual.fixed_joints)
-            return rotations, kinematics.positions(p, rotations, tr)
-
-        rotations, positions = jax.vmap(one, in_axes=(0, 0, 0, None if translations is None else 0, 0))(
+        rotations, positions = jax.vmap(residual.pose, in_axes=(0, 0, 0, None if translations is None else 0, 0))(
             t, root_p, root_q, translations, clips)
     else:
         rotations = residual.model.full_rotations(t, root_q, residual.fixed_joints)
@@ -449,10 +317,15 @@ def solve_ik(
     with jax.enable_x64(True):  # the solve in float64: see SOLVE_DTYPE
         result = _solve_ik(_in_solve_dtype(model), _in_solve_dtype(kinematics), end_points, root_positions,
                            root_rotations, targets, height, fixed_joints, options, t0, translations)
-    # handed on in float32, what the rest of the decoder computes in (a value's float32 rounding is
-    # the same on every machine)
-    return IKResult(result.t.astype(np.float32), result.rotations.astype(np.float32), result.status,
-                    result.residual.astype(np.float32), result.steps)
+    return _handed_on(result)
+
+
+def _handed_on(result: IKResult, frames=slice(None)) -> IKResult:
+    """``result`` (or its ``frames``) as the solve hands it on: in float32, what the rest of the
+    decoder computes in (a value's float32 rounding is the same on every machine), arrays of its own."""
+    return IKResult(result.t[frames].astype(np.float32), result.rotations[frames].astype(np.float32),
+                    result.status[frames].copy(), result.residual[frames].astype(np.float32),
+                    result.steps[frames].copy())
 
 
 #: What the decoder's IK solves in. The IK has a null space (5 end points, k coordinates): in
@@ -496,6 +369,9 @@ def _drive(residual, options: IKOptions, k: int, root_positions, root_rotations,
     ``(start, stop)`` frames, every clip of more than 2 frames)."""
     F = SOLVE_DTYPE
     n = targets.shape[0]
+    if clips is not None and (segments is None or [a for a, _ in segments] != [0] + [b for _, b in segments[:-1]]
+                              or segments[-1][1] != n or min(b - a for a, b in segments) <= 2):
+        raise ValueError("clips solved together need segments covering their frames in order, each of more than 2")
     solver = options.solver()
     # One executable per chunk size serves every stage (the step budget is an argument): tracing an
     # optimistix solve costs seconds, and the persistent compilation cache cannot skip it.
@@ -558,6 +434,12 @@ def solve_ik_clips(models, kinematics, end_points: tuple[int, ...], root_positio
     if not count or not (len(kinematics) == len(root_positions) == len(root_rotations) == len(heights) == count
                          == len(lengths)) or (translations is not None and len(translations) != count):
         raise ValueError("give one model, kinematics, root trajectory, target set and height per clip")
+    if translations is not None and any(t is None for t in translations):
+        raise ValueError("give translations for every clip or for none")
+    for i, n in enumerate(lengths):
+        if (np.shape(root_positions[i])[0] != n or np.shape(root_rotations[i])[0] != n
+                or (translations is not None and np.shape(translations[i])[0] != n)):
+            raise ValueError(f"clip {i}: its root positions, root rotations, targets and translations differ in length")
     if min(lengths) <= 2:
         raise ValueError("every clip solved with others needs more than 2 frames (solve shorter ones with solve_ik)")
     if len({(m.k, m.joints, m.form) for m in models}) != 1:
@@ -574,7 +456,7 @@ def solve_ik_clips(models, kinematics, end_points: tuple[int, ...], root_positio
         return jax.tree.map(lambda *leaves: np.stack([np.asarray(leaves[i], SOLVE_DTYPE) for i in order]), *modules)
 
     with jax.enable_x64(True):
-        residual = ClipResiduals(_in_solve_dtype(stacked(models)), _in_solve_dtype(stacked(kinematics)),
+        residual = ClipResiduals(stacked(models), stacked(kinematics),
                                  jnp.asarray(np.asarray(heights, SOLVE_DTYPE)[order]),
                                  tuple(int(e) for e in end_points), tuple(int(j) for j in fixed_joints), options.prior)
         frames = [_frames_in_solve_dtype(p, q, t, None if translations is None else translations[i])
@@ -584,6 +466,4 @@ def solve_ik_clips(models, kinematics, end_points: tuple[int, ...], root_positio
         clips = np.repeat(np.arange(count, dtype=np.int32), lengths)
         result = _drive(residual, options, models[0].k, *joined, clips=clips,
                         segments=list(zip(bounds[:-1].tolist(), bounds[1:].tolist())))
-    return [IKResult(result.t[a:b].astype(np.float32), result.rotations[a:b].astype(np.float32), result.status[a:b],
-                     result.residual[a:b].astype(np.float32), result.steps[a:b])
-            for a, b in zip(bounds[:-1], bounds[1:])]
+    return [_handed_on(result, slice(a, b)) for a, b in zip(bounds[:-1], bounds[1:])]

@@ -59,6 +59,8 @@ class CoarseToFine(StartStrategy):
 
     def __call__(self, solve, n: int, k: int, segments=None):
         segments = [(0, n)] if segments is None else segments
+        if [a for a, _ in segments] != [0] + [b for _, b in segments[:-1]] or segments[-1][1] != n:
+            raise ValueError(f"segments must cover frames 0..{n} in order, got {segments}")
         per_clip = [start + np.unique(np.append(np.arange(0, stop - start, self.stride), stop - start - 1))
                     for start, stop in segments]
         keys = np.concatenate(per_clip)
