@@ -132,17 +132,12 @@ def clip_positions(kinematics: Kinematics, root_positions, rotations, translatio
 
     arrays = [np.asarray(root_positions, dtype), np.asarray(rotations, dtype),
               None if translations is None else np.asarray(translations, dtype)]
-    program = {}
-
-    def chunk(*part):
-        # stored, so that a new process loads the program (tracing and lowering it took 0.6 s of a
-        # short clip's first compress)
-        if not program:
-            program["fk"] = module_executable("kinematics.clip_positions", lambda k, *a: (k.positions(*a),),
-                                              kinematics, tuple(x for x in part if x is not None))
-        return program["fk"](*(x for x in part if x is not None))
-
-    return in_chunks(chunk, arrays, FK_CHUNK)[0]
+    given = [a for a in arrays if a is not None]
+    # stored, so that a new process loads the program (tracing and lowering it took 0.6 s of a
+    # short clip's first compress); in_chunks hands it FK_CHUNK rows a call
+    fk = module_executable("kinematics.clip_positions", lambda k, *a: (k.positions(*a),), kinematics,
+                           tuple(jax.ShapeDtypeStruct((FK_CHUNK,) + a.shape[1:], a.dtype) for a in given))
+    return in_chunks(lambda *part: fk(*(x for x in part if x is not None)), arrays, FK_CHUNK)[0]
 
 
 def reference_positions(motion: Motion) -> np.ndarray:

@@ -422,13 +422,12 @@ def _joint_projection(skeleton: Skeleton):
 
 
 def _three_angles(skeleton: Skeleton) -> list[bool]:
-    """Per joint, whether :func:`_joint_projection` leaves its rotation as it is (three rotation
-    channels in a BVH; three rotation dofs on an ASF bone other than the root)."""
-    from ..io.bvh import ROTATION_CHANNELS
+    """Per joint, whether :func:`_joint_projection` leaves its rotation as it is."""
+    from ..io.asfamc import keeps_bone_rotation
+    from ..io.bvh import keeps_rotation
 
-    if skeleton.source_format == "asf" and skeleton.asf is not None:
-        return [j != 0 and sum(x[0] == "r" for x in skeleton.asf["dofs"][j]) == 3 for j in range(skeleton.num_joints)]
-    return [sum(c in ROTATION_CHANNELS for c in skeleton.channels[j]) == 3 for j in range(skeleton.num_joints)]
+    keeps = keeps_bone_rotation if skeleton.source_format == "asf" and skeleton.asf is not None else keeps_rotation
+    return [keeps(skeleton, j) for j in range(skeleton.num_joints)]
 
 
 def check_frames(frames, length: int) -> tuple[int, int]:

@@ -19,7 +19,7 @@ from ..skeleton import Motion, Skeleton
 from .bvh import MAX_JOINT_FRAMES, MAX_JOINTS, VALUE_LIMIT, read_text, text_lines, with_unit
 
 __all__ = ["read_asf", "read_amc", "parse_asf", "parse_amc", "write_asf", "write_amc", "format_amc", "format_asf",
-           "project_to_dofs", "project_bone"]
+           "project_to_dofs", "project_bone", "keeps_bone_rotation"]
 
 _DOF_CHANNEL = {"rx": "Xrotation", "ry": "Yrotation", "rz": "Zrotation",
                 "tx": "Xposition", "ty": "Yposition", "tz": "Zposition"}
@@ -473,11 +473,17 @@ def project_to_dofs(motion: Motion) -> Motion:
     return motion.replace(rotations=quat.make_continuous(rotations, axis=0))
 
 
+def keeps_bone_rotation(skeleton: Skeleton, j: int) -> bool:
+    """Whether bone ``j`` is an inner bone with three rotation dofs, which :func:`project_bone`
+    leaves as it is (the root is always reduced: its angles are taken in its own axis frame)."""
+    return j != 0 and sum(x[0] == "r" for x in skeleton.asf["dofs"][j]) == 3
+
+
 def project_bone(skeleton: Skeleton, j: int, q: np.ndarray) -> np.ndarray:
     """One bone's rotation track ``(T, 4)`` reduced to its ASF dofs (unchanged for an inner bone
     with three rotation dofs)."""
     rot = [x[1] for x in skeleton.asf["dofs"][j] if x[0] == "r"]
-    if len(rot) == 3 and j != 0:
+    if keeps_bone_rotation(skeleton, j):
         return q
     c = np.broadcast_to(skeleton.asf["axis_quaternions"][j], q.shape)
     if rot:

@@ -21,7 +21,7 @@ from ..skeleton import (POSITION_CHANNELS, ROTATION_CHANNELS, Motion, Skeleton, 
 
 __all__ = [
     "read_bvh", "write_bvh", "parse_bvh", "format_bvh", "parse_hierarchy", "format_hierarchy", "channel_values",
-    "motion_from_channels", "project_to_channels", "project_joint", "format_number",
+    "motion_from_channels", "project_to_channels", "project_joint", "rotation_axes", "keeps_rotation", "format_number",
 ]
 
 KNOWN_CHANNELS = POSITION_CHANNELS + ROTATION_CHANNELS
@@ -551,7 +551,7 @@ def project_to_channels(motion: Motion) -> Motion:
     Only joints with fewer than three rotation channels change; see :func:`asfamc.project_to_dofs`.
     """
     skel = motion.skeleton
-    partial = [j for j, ch in enumerate(skel.channels) if sum(c in ROTATION_CHANNELS for c in ch) < 3]
+    partial = [j for j in range(skel.num_joints) if not keeps_rotation(skel, j)]
     if not partial:
         return motion
     rotations = motion.rotations.copy()
@@ -560,10 +560,20 @@ def project_to_channels(motion: Motion) -> Motion:
     return motion.replace(rotations=quat.make_continuous(rotations, axis=0))
 
 
+def rotation_axes(skeleton: Skeleton, j: int) -> str:
+    """Joint ``j``'s rotation channels as axes in file order (``"ZXY"``; ``""`` for none)."""
+    return "".join(c[0] for c in skeleton.channels[j] if c in ROTATION_CHANNELS)
+
+
+def keeps_rotation(skeleton: Skeleton, j: int) -> bool:
+    """Whether joint ``j`` holds all three rotation angles, so :func:`project_joint` leaves it as it is."""
+    return len(rotation_axes(skeleton, j)) == 3
+
+
 def project_joint(skeleton: Skeleton, j: int, q: np.ndarray) -> np.ndarray:
     """One joint's rotation track ``(T, 4)`` reduced to its rotation channels (unchanged with three)."""
-    axes = "".join(c[0] for c in skeleton.channels[j] if c in ROTATION_CHANNELS)
-    if len(axes) == 3:
+    axes = rotation_axes(skeleton, j)
+    if keeps_rotation(skeleton, j):
         return q
     out = np.tile([1.0, 0.0, 0.0, 0.0], (q.shape[0], 1))
     if axes:
