@@ -6,8 +6,36 @@ coordinates.
 """
 
 import importlib
+import os
 
 __version__ = "0.1.0"
+
+#: The XLA flag jaxmoc adds to ``XLA_FLAGS`` on import, where the user's flags do not name it:
+#: XLA's CPU compiler with its older fusion code generators. Every program here compiles in
+#: 25-50 % less time that way (the forward kinematics of 512 frames 1.7 -> 0.9 s, the IK tests
+#: 145 -> 122 s, the first window batch of a library 5.4 -> 3.9 s) and runs as fast (2-core CPU,
+#: jaxlib 0.10.2). XLA reads its flags once, when JAX first computes, so importing JAX earlier is
+#: fine; a flag XLA does not know stops the process, so it is only added for the jaxlib series
+#: it was measured on. Name the flag yourself (``=true``) to keep XLA's default.
+COMPILE_FLAG = "--xla_cpu_use_fusion_emitters=false"
+_COMPILE_FLAG_JAXLIB = ("0.10.",)
+
+
+def _compile_faster() -> None:
+    flags = os.environ.get("XLA_FLAGS", "")
+    if COMPILE_FLAG.split("=")[0] in flags:
+        return
+    try:
+        from importlib.metadata import version
+
+        jaxlib = version("jaxlib")
+    except Exception:  # no jaxlib installed: nothing to configure
+        return
+    if jaxlib.startswith(_COMPILE_FLAG_JAXLIB):
+        os.environ["XLA_FLAGS"] = f"{flags} {COMPILE_FLAG}".strip()
+
+
+_compile_faster()
 
 #: Where each public name lives. They are imported on first use (PEP 562), so ``import jaxmoc``
 #: and the command line's start do not import JAX until something needs it: a Ctrl-C in the

@@ -37,7 +37,7 @@ from . import metrics
 from .codec import BoundedEncoded, BoundedSettings, CodecSettings, Encoded, decode, encode, encode_bounded
 from .codec.encoder import check_pose_to_model
 from .errors import JaxmocError
-from .kinematics import motion_global_positions, reference_positions
+from .kinematics import Kinematics, reference_positions
 from .pga import PoseModel
 from .skeleton import Motion
 
@@ -88,7 +88,7 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
     if target_distortion is None and max_end_joint_error_cm is None and max_error_cm is None:
         raise ValueError("give target_distortion, max_end_joint_error_cm and/or max_error_cm")
     check_pose_to_model(motion)
-    positions = np.asarray(motion_global_positions(motion), np.float64)
+    positions = reference_positions(motion)
     trials: list[dict] = []
     fits: dict = {}
     cm = motion.skeleton.cm_per_unit
@@ -108,9 +108,9 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
         nonlocal best
         if not (skip_if_not_smaller and best is not None and size >= best[0]):
             dec = decode(enc.data)
-            b = np.asarray(motion_global_positions(dec.motion))
+            b = reference_positions(dec.motion)
             d = metrics.distortion(positions, b)
-            errors = np.linalg.norm(positions - np.asarray(b, np.float64), axis=-1)  # per point and frame, once
+            errors = np.linalg.norm(positions - b, axis=-1)  # per point and frame, once
             end_max = float(errors[:, list(dec.end_points)].max() * cm)
             all_max = float(errors.max() * cm)
             m = margin(d, end_max, all_max)
@@ -295,16 +295,16 @@ def _k_candidates(motion: Motion, positions: np.ndarray, n_dof: int, target: flo
         return ks
     import jax.numpy as jnp
 
-    from .kinematics import Kinematics, clip_positions
-
     full = PoseModel.fit(motion) if model is None else model
     joints = list(full.joints)
-    kin = Kinematics.from_skeleton(motion.skeleton)
-    rotations = jnp.asarray(motion.rotations, jnp.float32)
+    kin = Kinematics.from_skeleton(motion.skeleton, np.float64)  # FK in NumPy, as the reference
+    root = np.asarray(motion.root_positions, np.float64)
+    rotations = np.asarray(motion.rotations, np.float64)
     for i, k in enumerate(ks):
         model = full.truncate(k)
-        projected = rotations.at[:, joints].set(model.project(rotations[:, joints]))
-        d = metrics.distortion(positions, clip_positions(kin, motion.root_positions, projected))
+        projected = rotations.copy()
+        projected[:, joints] = np.asarray(model.project(jnp.asarray(motion.rotations[:, joints], jnp.float32)))
+        d = metrics.distortion(positions, kin.positions(root, projected))
         if d <= 1.3 * target:
             return ks[i:]
     return ks[-1:]

@@ -131,9 +131,10 @@ np.savez(sys.argv[1], *[out[n] for n in sys.argv[2:]])
 
 
 def test_decodes_agree_across_cpu_code_paths(encoded, tmp_path):
-    """The same files decoded under XLA's SSE4.2 code path (a subprocess) and this machine's own
-    (AVX2 or wider, in this process): error-bounded within 1e-4 cm at every point, PGA/IK (the
-    version-1 fixture) within 0.01 cm."""
+    """The same files decoded under XLA's SSE4.2 code path with XLA's default fusion emitters (a
+    subprocess) and this machine's own (AVX2 or wider, with the emitters jaxmoc selects,
+    :data:`jaxmoc.COMPILE_FLAG`, in this process): error-bounded within 1e-4 cm at every point,
+    PGA/IK (the version-1 fixture) within 0.01 cm."""
     import os
     import subprocess
     import sys
@@ -141,7 +142,7 @@ def test_decodes_agree_across_cpu_code_paths(encoded, tmp_path):
     bounded = tmp_path / "walk.jmoc"
     bounded.write_bytes(encoded["walk", 1.0][2].data)
     pga = ROOT / "tests" / "data" / "v1_walk_256.jmoc"
-    env = dict(os.environ, XLA_FLAGS="--xla_cpu_max_isa=SSE4_2")
+    env = dict(os.environ, XLA_FLAGS="--xla_cpu_max_isa=SSE4_2 --xla_cpu_use_fusion_emitters=true")
     out = tmp_path / "sse.npz"
     subprocess.run([sys.executable, "-c", ISA_SCRIPT, str(out), str(bounded), str(pga)], env=env, check=True,
                    timeout=600)

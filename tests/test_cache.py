@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import jaxmoc
 from jaxmoc import cache
 
 
@@ -164,3 +165,24 @@ def test_the_encoders_fk_and_pose_model_fit_are_stored_programs(store):
     mean, _, values = fit_pga(jnp.asarray(padded), jnp.asarray((np.arange(512) < 300).astype(np.float32)))
     np.testing.assert_allclose(np.asarray(built[1][0]), np.asarray(mean), atol=1e-6)
     np.testing.assert_allclose(np.asarray(built[1][2]), np.asarray(values), rtol=1e-4, atol=1e-9)
+
+
+@pytest.mark.parametrize("given, expected", [
+    (None, jaxmoc.COMPILE_FLAG),
+    ("--xla_cpu_max_isa=AVX2", "--xla_cpu_max_isa=AVX2 " + jaxmoc.COMPILE_FLAG),
+    ("--xla_cpu_use_fusion_emitters=true", "--xla_cpu_use_fusion_emitters=true"),  # the user's choice is kept
+])
+def test_importing_jaxmoc_adds_its_compile_flag_unless_the_user_named_it(given, expected):
+    import os
+    import subprocess
+    import sys
+    from importlib.metadata import version
+
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    if given is not None:
+        env["XLA_FLAGS"] = given
+    out = subprocess.run([sys.executable, "-c", "import os, jaxmoc; print(os.environ.get('XLA_FLAGS'))"],
+                         capture_output=True, text=True, env=env, check=True, timeout=60)
+    if not version("jaxlib").startswith(jaxmoc._COMPILE_FLAG_JAXLIB):  # a series it was not measured on
+        expected = str(given)
+    assert out.stdout.strip() == expected

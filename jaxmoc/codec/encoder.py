@@ -88,9 +88,9 @@ def encode(motion: Motion, settings: CodecSettings = CodecSettings(), *, positio
     split = split_motion(motion)
     check_pose_to_model(motion)
     if positions is None:
-        from ..kinematics import motion_global_positions
+        from ..kinematics import reference_positions
 
-        positions = np.asarray(motion_global_positions(motion), np.float64)
+        positions = reference_positions(motion)
     if shared_model is not None:
         if shared_model.joints != split.model_joints or shared_model.k < settings.geodesics:
             raise InvalidSettingsError(f"the shared pose model covers joints {shared_model.joints[:3]}... with "
