@@ -51,6 +51,11 @@ def cache_dir() -> str:
     return os.environ.get("JAXMOC_CACHE") or str(Path.home() / ".cache" / "jaxmoc" / "xla")
 
 
+#: Programs that compile faster than this are not kept in the persistent cache (single
+#: operations run eagerly compile in 10-50 ms; reading a cached program takes about as long).
+MIN_CACHED_COMPILE_S = 0.1
+
+
 def enable_compilation_cache(path: str | os.PathLike | None = None) -> str:
     """Turn on JAX's persistent compilation cache at ``path`` (default :func:`cache_dir`), and the
     executable store in its ``executables`` folder.
@@ -63,7 +68,9 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> str:
     global _store
     path = os.fspath(path) if path is not None else cache_dir()
     jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    # every program worth a file: with XLA's faster CPU flags (jaxmoc.COMPILE_FLAG) the pose-model
+    # fit compiles in 0.4-0.55 s, and under a 0.5 s floor a new process compiled it again each time
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_CACHED_COMPILE_S)
     _store = Path(path) / "executables"
     return path
 
