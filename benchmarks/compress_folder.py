@@ -96,6 +96,8 @@ def main() -> None:
 
 
 def write_markdown(r: dict) -> None:
+    from jaxmoc.cache import MIN_CACHED_COMPILE_S
+
     rows = []
     for label, key in (("empty cache", "empty_cache"), ("warm cache", "warm_cache")):
         x = r[key]
@@ -110,7 +112,7 @@ def write_markdown(r: dict) -> None:
         "| cache | wall s | s per clip | s per 1000 frames | XLA compilations | loaded from JAX's cache | stored programs | bytes out |",
         "|---|---|---|---|---|---|---|---|", *rows, "",
         "XLA compilations count the backend compiles the process ran; a program JAX's persistent cache "
-        "answered is counted apart (JAX caches programs that took at least 0.5 s to compile); "
+        f"answered is counted apart (jaxmoc keeps programs that took at least {MIN_CACHED_COMPILE_S} s to compile); "
         "stored programs are jaxmoc's exported executables (the IK solve, the error-bounded decode).", ""])
     (RESULTS / "compress_folder.md").write_text(text)
 

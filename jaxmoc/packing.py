@@ -32,6 +32,7 @@ at the folder given, so that on a shared file system each solve compiles once fo
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import time
@@ -231,17 +232,21 @@ class _Runner:
             if self._cluster is not None:
                 self._cluster.close()
 
-    def _submit(self, fn, jobs: list[PackJob], *iterables) -> list:
+    def _submit(self, fn, jobs: list[PackJob], *iterables, forward: bool = True) -> list:
+        """Dask futures of ``fn`` on each job's arguments; with ``forward``, of ``(result, warnings)``
+        (:func:`_forwarding_warnings`), which :func:`_result` takes apart."""
         first, self._count = self._count, self._count + len(jobs)
         keys = [f"jaxmoc-{fn.__name__.strip('_')}-{self._run}-{i}" for i in range(first, first + len(jobs))]
-        return [self.client.submit(fn, *args, pure=False, key=key) for *args, key in zip(*iterables, keys)]
+        task = functools.partial(_forwarding_warnings, fn) if forward else fn
+        return [self.client.submit(task, *args, pure=False, key=key) for *args, key in zip(*iterables, keys)]
 
     def keep(self, fn, jobs: list[PackJob]) -> list:
         """``fn(job)`` for every job, left where it ran (a worker's failure surfaces in the next
-        :meth:`map` over these)."""
+        :meth:`map` over these; its warnings stay there: the clips are read again, and warn, where
+        they are compressed)."""
         if self._where is None:
             return self.map(fn, jobs, jobs)
-        return self._submit(fn, jobs, jobs)
+        return self._submit(fn, jobs, jobs, forward=False)
 
     def map(self, fn, jobs: list[PackJob], *iterables) -> list:
         """``[fn(*args) ...]`` for the argument lists ``iterables``, one call per job, in order."""
@@ -384,12 +389,42 @@ def _cluster(workers: int | None, scheduler: str | None):
         raise
 
 
+def _forwarding_warnings(fn, *args) -> tuple:
+    """``(fn(*args), warnings)`` where ``warnings`` are the :class:`~jaxmoc.errors.MotionFormatWarning`
+    s it raised, as ``(path, line, reason)``: run on a Dask worker, whose warnings would otherwise
+    stay in its own log, so that :func:`_result` raises them again where the pack was asked for.
+    (Python's warning filters are the process's: on a worker of several threads a warning can be
+    caught by another task's call; it still names its file.)"""
+    import warnings
+
+    from .errors import MotionFormatWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", MotionFormatWarning)
+        result = fn(*args)
+    said = []
+    for w in caught:
+        if isinstance(w.message, MotionFormatWarning):
+            said.append((w.message.path, w.message.line, w.message.reason))
+        else:  # any other warning is the worker's, as before
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return result, said
+
+
 def _result(future, job: PackJob):
-    """A worker's result; its failure as one line naming the clip's file (see :func:`_named`)."""
+    """A worker's result (a :func:`_forwarding_warnings` task's, its warnings raised here); its
+    failure as one line naming the clip's file (see :func:`_named`)."""
+    import warnings
+
+    from .errors import MotionFormatWarning
+
     try:
-        return future.result()
+        result, said = future.result()
     except Exception as e:
         raise _named(e, job) from None
+    for path, line, reason in said:
+        warnings.warn(MotionFormatWarning(path, line, reason), stacklevel=2)
+    return result
 
 
 def _named(error: Exception, job: PackJob) -> JaxmocError:

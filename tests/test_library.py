@@ -278,6 +278,24 @@ def test_two_local_dask_workers_write_the_same_library(small, tmp_path, capsys):
     assert not (tmp_path / "two.jmlib.parts").exists()  # the parts are gone once the library is written
 
 
+def test_a_workers_reading_warnings_reach_the_command_line(tmp_path, capsys):
+    """A clip read leniently on a Dask worker warns where the pack was asked for, one line naming
+    its file and line, as a pack in this process does (the worker's own warnings used to stay in
+    its log)."""
+    from test_dialects import frames_line, walk_parts, write
+
+    head, frame_time, frames = walk_parts(64)
+    (tmp_path / "clips").mkdir()
+    path = write(tmp_path / "clips" / "declared_80.bvh", head + ["Frames: 80", frame_time] + frames)
+    lib = tmp_path / "lenient.jmlib"
+    assert jaxmoc.cli.main(["pack", str(tmp_path / "clips"), "-o", str(lib), "--max-error-cm", "1",
+                            "--representation", "bounded", "--workers", "1", "-q"]) == 0
+    said = [line for line in capsys.readouterr().err.splitlines() if line.startswith("jaxmoc: warning: ")]
+    assert said == [f"jaxmoc: warning: {path}:{frames_line(path)}: 'Frames: 80' but the file has 64 complete frame "
+                    "lines: read those 64 (--strict refuses such a file)"], said
+    assert jaxmoc.Library(lib).info("declared_80").frames == 64
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
