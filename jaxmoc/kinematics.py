@@ -99,8 +99,13 @@ class Kinematics(eqx.Module):
         return g_all[..., back, :], p_all[..., back, :]
 
     def positions(self, root_position, rotations, translations=None) -> jax.Array:
-        """Global positions ``(..., M, 3)`` of all joints then all End Sites (see :meth:`transforms`)."""
-        return self.points(*self.transforms(root_position, rotations, translations))
+        """Global positions ``(..., M, 3)`` of all joints then all End Sites (see :meth:`transforms`).
+
+        JAX arrays go through one jitted program (per shape): run eagerly, the levels' operations
+        compiled one by one, about 150 small programs and 3-4 s in every new process."""
+        if quat.array_namespace(root_position, rotations, self.offsets) is np:
+            return self.points(*self.transforms(root_position, rotations, translations))
+        return _jax_positions(self, root_position, rotations, translations)
 
     def points(self, g, p) -> jax.Array:
         """All ``M`` points ``(..., M, 3)`` from :meth:`transforms`' global rotations and joint positions."""
@@ -109,6 +114,11 @@ class Kinematics(eqx.Module):
         parents = np.asarray(self.end_site_parents)
         ends = p[..., parents, :] + quat.rotate(g[..., parents, :], self.end_sites)
         return quat.array_namespace(p).concatenate([p, ends], axis=-2)
+
+
+@eqx.filter_jit
+def _jax_positions(kinematics: Kinematics, root_position, rotations, translations):
+    return kinematics.points(*kinematics.transforms(root_position, rotations, translations))
 
 
 @eqx.filter_jit

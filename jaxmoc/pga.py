@@ -227,6 +227,7 @@ class PoseModel(eqx.Module):
         u = tangent_vectors(self.mean, rotations)
         return u.reshape(*u.shape[:-2], -1)
 
+    @eqx.filter_jit  # one program a shape: run eagerly, dozens of small ones compiled in every process
     def encode(self, rotations: jax.Array, refine_steps: int = 0) -> jax.Array:
         """Geodesic coordinates ``(..., k)`` of ``(..., n, 4)`` poses by tangent projection.
 
@@ -246,6 +247,7 @@ class PoseModel(eqx.Module):
             t, _ = jax.lax.scan(refine, t, None, length=refine_steps)
         return t
 
+    @eqx.filter_jit  # one program a shape: run eagerly, dozens of small ones compiled in every process
     def decode(self, t: jax.Array) -> jax.Array:
         """Poses ``(..., n, 4)`` from coordinates ``(..., k)`` in the model's form."""
         return jnp.vectorize(self._decode_one, signature="(k)->(n,q)")(t)
@@ -261,6 +263,7 @@ class PoseModel(eqx.Module):
         q, _ = jax.lax.scan(apply, self.mean, t[:, None, None] * self.geodesics)
         return q
 
+    @eqx.filter_jit  # one program a shape: run eagerly, dozens of small ones compiled in every process
     def full_rotations(self, t: jax.Array, fixed_rotations: jax.Array, fixed_joints: tuple[int, ...] = (0,)) -> jax.Array:
         """``(..., J, 4)`` rotations of every joint: ``fixed_rotations (..., F, 4)`` of the
         ``fixed_joints`` (by default the root alone, ``(..., 4)`` accepted) and the decoded rest."""
