@@ -23,7 +23,7 @@ _COMPILE_FLAG_JAXLIB = ("0.10.",)
 
 def _compile_faster() -> None:
     flags = os.environ.get("XLA_FLAGS", "")
-    if COMPILE_FLAG.split("=")[0] in flags:
+    if COMPILE_FLAG.split("=")[0] in flags or _jax_started():
         return
     try:
         from importlib.metadata import version
@@ -33,6 +33,21 @@ def _compile_faster() -> None:
         return
     if jaxlib.startswith(_COMPILE_FLAG_JAXLIB):
         os.environ["XLA_FLAGS"] = f"{flags} {COMPILE_FLAG}".strip()
+
+
+def _jax_started() -> bool:
+    """Whether JAX has started a backend, which read ``XLA_FLAGS`` then: changing them now would
+    only file the programs it compiles under another cache key."""
+    import sys
+
+    if "jax" not in sys.modules:
+        return False
+    try:
+        from jax._src import xla_bridge
+
+        return bool(xla_bridge._backends)
+    except Exception:  # another jax layout: assume it has not
+        return False
 
 
 _compile_faster()

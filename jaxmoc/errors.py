@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextvars
 import os
 import threading
 
@@ -97,6 +98,13 @@ class MotionFormatWarning(UserWarning):
         super().__init__(f"{place}: {message}")
 
 
+#: Where :func:`warn_format` also files ``(path, line, message)``, when set (in this thread or
+#: task's context alone): a Dask worker's task sends them back with its result (jaxmoc.packing).
+#: Python's ``warnings.catch_warnings`` would swap the whole process's filters, which the other
+#: threads of a worker share.
+FORMAT_WARNINGS: contextvars.ContextVar[list | None] = contextvars.ContextVar("jaxmoc_format_warnings", default=None)
+
+
 def warn_format(path, line: int | None, message: str, strict: bool = False, *, refusal: str | None = None) -> None:
     """Warn that ``path`` (at ``line``) was read leniently, doing ``message``; under ``strict``
     raise :class:`MotionFormatError` with ``refusal`` instead (what is wrong, without what was done)."""
@@ -106,6 +114,9 @@ def warn_format(path, line: int | None, message: str, strict: bool = False, *, r
         refusal = refusal or message
         raise MotionFormatError(path, line, f"{refusal} (strict=True; without it the file is read, with a warning)",
                                 cli=f"{refusal} (--strict; without it the file is read, with a warning)")
+    collected = FORMAT_WARNINGS.get()
+    if collected is not None:
+        collected.append((None if path is None else os.fspath(path), line, message))
     warnings.warn(MotionFormatWarning(path, line, message), stacklevel=3)
 
 

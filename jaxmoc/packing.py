@@ -390,25 +390,18 @@ def _cluster(workers: int | None, scheduler: str | None):
 
 
 def _forwarding_warnings(fn, *args) -> tuple:
-    """``(fn(*args), warnings)`` where ``warnings`` are the :class:`~jaxmoc.errors.MotionFormatWarning`
-    s it raised, as ``(path, line, reason)``: run on a Dask worker, whose warnings would otherwise
-    stay in its own log, so that :func:`_result` raises them again where the pack was asked for.
-    (Python's warning filters are the process's: on a worker of several threads a warning can be
-    caught by another task's call; it still names its file.)"""
-    import warnings
+    """``(fn(*args), warnings)``, ``warnings`` the :class:`~jaxmoc.errors.MotionFormatWarning` s
+    it raised, as ``(path, line, reason)`` (filed through :data:`jaxmoc.errors.FORMAT_WARNINGS`,
+    this task's own): run on a Dask worker, whose warnings would otherwise stay in its own log, so
+    that :func:`_result` raises them again where the pack was asked for."""
+    from .errors import FORMAT_WARNINGS
 
-    from .errors import MotionFormatWarning
-
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", MotionFormatWarning)
-        result = fn(*args)
-    said = []
-    for w in caught:
-        if isinstance(w.message, MotionFormatWarning):
-            said.append((w.message.path, w.message.line, w.message.reason))
-        else:  # any other warning is the worker's, as before
-            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    return result, said
+    said: list = []
+    token = FORMAT_WARNINGS.set(said)
+    try:
+        return fn(*args), said
+    finally:
+        FORMAT_WARNINGS.reset(token)
 
 
 def _result(future, job: PackJob):

@@ -300,12 +300,13 @@ def _k_candidates(motion: Motion, positions: np.ndarray, n_dof: int, target: flo
     kin = Kinematics.from_skeleton(motion.skeleton, np.float64)  # FK in NumPy, as the reference
     root = np.asarray(motion.root_positions, np.float64)
     rotations = np.asarray(motion.rotations, np.float64)
+    translations = None if motion.joint_translations is None else np.asarray(motion.joint_translations, np.float64)
     poses = jnp.asarray(motion.rotations[:, joints], jnp.float32)
     for i, k in enumerate(ks):
         model = full.truncate(k).padded(max(ks))  # zero geodesics: the same poses, one program for every k
         projected = rotations.copy()
         projected[:, joints] = np.asarray(model.project(poses))
-        d = metrics.distortion(positions, kin.positions(root, projected))
+        d = metrics.distortion(positions, kin.positions(root, projected, translations))
         if d <= 1.3 * target:
             return ks[i:]
     return ks[-1:]

@@ -142,7 +142,12 @@ def test_decodes_agree_across_cpu_code_paths(encoded, tmp_path):
     bounded = tmp_path / "walk.jmoc"
     bounded.write_bytes(encoded["walk", 1.0][2].data)
     pga = ROOT / "tests" / "data" / "v1_walk_256.jmoc"
-    env = dict(os.environ, XLA_FLAGS="--xla_cpu_max_isa=SSE4_2 --xla_cpu_use_fusion_emitters=true")
+    from importlib.metadata import version
+
+    flags = "--xla_cpu_max_isa=SSE4_2"
+    if version("jaxlib").startswith(jaxmoc._COMPILE_FLAG_JAXLIB):  # a jaxlib that knows the emitters' flag
+        flags += " --xla_cpu_use_fusion_emitters=true"
+    env = dict(os.environ, XLA_FLAGS=flags)
     out = tmp_path / "sse.npz"
     subprocess.run([sys.executable, "-c", ISA_SCRIPT, str(out), str(bounded), str(pga)], env=env, check=True,
                    timeout=600)

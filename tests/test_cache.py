@@ -186,3 +186,16 @@ def test_importing_jaxmoc_adds_its_compile_flag_unless_the_user_named_it(given, 
     if not version("jaxlib").startswith(jaxmoc._COMPILE_FLAG_JAXLIB):  # a series it was not measured on
         expected = str(given)
     assert out.stdout.strip() == expected
+
+
+def test_the_compile_flag_is_left_out_once_jax_has_started():
+    """XLA read its flags when JAX first computed: changing them after would only file programs
+    under another cache key."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    code = "import os, jax; jax.numpy.ones(1).block_until_ready(); import jaxmoc; print(os.environ.get('XLA_FLAGS'))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True, timeout=60)
+    assert out.stdout.strip() == "None"
