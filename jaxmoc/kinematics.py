@@ -105,7 +105,7 @@ class Kinematics(eqx.Module):
         compiled one by one, about 150 small programs and 3-4 s in every new process."""
         if quat.array_namespace(root_position, rotations, self.offsets) is np:
             return self.points(*self.transforms(root_position, rotations, translations))
-        return _jax_positions(self, root_position, rotations, translations)
+        return global_positions(self, root_position, rotations, translations)
 
     def points(self, g, p) -> jax.Array:
         """All ``M`` points ``(..., M, 3)`` from :meth:`transforms`' global rotations and joint positions."""
@@ -117,14 +117,10 @@ class Kinematics(eqx.Module):
 
 
 @eqx.filter_jit
-def _jax_positions(kinematics: Kinematics, root_position, rotations, translations):
-    return kinematics.points(*kinematics.transforms(root_position, rotations, translations))
-
-
-@eqx.filter_jit
 def global_positions(kinematics: Kinematics, root_positions, rotations, translations=None) -> jax.Array:
-    """Jitted :meth:`Kinematics.positions` for a whole clip: ``(T, 3), (T, J, 4) -> (T, M, 3)``."""
-    return kinematics.positions(root_positions, rotations, translations)
+    """Jitted :meth:`Kinematics.positions` for a whole clip: ``(T, 3), (T, J, 4) -> (T, M, 3)``
+    (what that method runs for JAX arrays)."""
+    return kinematics.points(*kinematics.transforms(root_positions, rotations, translations))
 
 
 #: Frames per FK call of :func:`motion_global_positions`: one program per skeleton structure (and

@@ -37,7 +37,7 @@ from . import metrics
 from .codec import BoundedEncoded, BoundedSettings, CodecSettings, Encoded, decode, encode, encode_bounded
 from .codec.encoder import check_pose_to_model
 from .errors import JaxmocError
-from .kinematics import Kinematics, reference_positions
+from .kinematics import reference_positions
 from .pga import PoseModel
 from .skeleton import Motion
 
@@ -297,16 +297,12 @@ def _k_candidates(motion: Motion, positions: np.ndarray, n_dof: int, target: flo
 
     full = PoseModel.fit(motion) if model is None else model
     joints = list(full.joints)
-    kin = Kinematics.from_skeleton(motion.skeleton, np.float64)  # FK in NumPy, as the reference
-    root = np.asarray(motion.root_positions, np.float64)
-    rotations = np.asarray(motion.rotations, np.float64)
-    translations = None if motion.joint_translations is None else np.asarray(motion.joint_translations, np.float64)
     poses = jnp.asarray(motion.rotations[:, joints], jnp.float32)
     for i, k in enumerate(ks):
         model = full.truncate(k).padded(max(ks))  # zero geodesics: the same poses, one program for every k
-        projected = rotations.copy()
+        projected = np.array(motion.rotations, np.float64)
         projected[:, joints] = np.asarray(model.project(poses))
-        d = metrics.distortion(positions, kin.positions(root, projected, translations))
+        d = metrics.distortion(positions, reference_positions(motion.replace(rotations=projected)))
         if d <= 1.3 * target:
             return ks[i:]
     return ks[-1:]

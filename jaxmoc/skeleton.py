@@ -247,9 +247,9 @@ class Skeleton:
         return dataclasses.replace(self, **changes)
 
     def copy(self) -> "Skeleton":
-        """A skeleton equal to this one that shares nothing mutable with it (its arrays, the ASF extras)."""
-        return self.replace(parents=self.parents.copy(), offsets=self.offsets.copy(), end_sites=self.end_sites.copy(),
-                            end_site_parents=self.end_site_parents.copy(), asf=copy.deepcopy(self.asf))
+        """A skeleton equal to this one that shares nothing mutable with it (its arrays, the ASF
+        extras), without validating it again (it was when it was made)."""
+        return copy.deepcopy(self)
 
 
 #: Frame times a motion may have, seconds: 100 kHz to a frame a minute (capture runs at 24 to 1000 fps).

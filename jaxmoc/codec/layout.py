@@ -159,9 +159,27 @@ class Layout:
     def unflatten(self, codes: np.ndarray):
         """The inverse of :meth:`flatten`: ``(mean (n, 3), geodesics (k, active, 3), tracks)``, each
         track ``(coarse (n_L, 3), details)`` with ``None`` for the dropped (finest) levels."""
+        mean, geodesics, blocks = self._read(codes)
+        dropped = (None,) * self.drop
+        tracks = [(coarse[i], tuple(d[i] for d in details) + dropped)
+                  for (coarse, details), g in zip(blocks, self.groups) for i in range(g.count)]
+        return mean, geodesics, tracks
+
+    def group_blocks(self, codes: np.ndarray) -> list[tuple[np.ndarray, tuple]]:
+        """The tracks of :meth:`unflatten` stacked per group, for a layout with no model and no
+        dropped level (an error-bounded file): per group, ``(coarse (count, n_L, 3), details)``,
+        details coarsest first ``(count, n_odd, 3)``, views of ``codes``."""
+        if self.model_joints or self.geodesics or self.drop:
+            raise ValueError("group_blocks reads a layout without a pose model or dropped levels")
+        return self._read(codes)[2]
+
+    def _read(self, codes: np.ndarray):
+        """The code stream in :meth:`flatten`'s order: ``(mean, geodesics, per group (coarse,
+        kept details))``. A group's tracks are consecutive in every level's run, so each level of
+        a group is one reshape (a view of ``codes``)."""
         pos = 0
 
-        def take(count, shape):
+        def take(count: int, shape: tuple) -> np.ndarray:
             nonlocal pos
             out = codes[pos : pos + count].reshape(shape)
             pos += count
@@ -170,32 +188,13 @@ class Layout:
         n, k, active = self.model_joints, self.geodesics, self.active
         mean = take(n * 3, (n, 3))
         geodesics = take(k * active * 3, (k, active, 3))
-        groups = self.track_groups()
-        coarse = [take(self.coarse_size() * g.dim, (g.dim, self.coarse_size())).T for g in groups]
-        details = [[] for _ in groups]
-        for level, odd in enumerate(self.detail_sizes()[: self.levels - self.drop]):
-            for i, g in enumerate(groups):
-                details[i].append(take(odd * g.dim, (g.dim, odd)).T)
-        return mean, geodesics, [(c, tuple(d) + (None,) * self.drop) for c, d in zip(coarse, details)]
 
-    def group_blocks(self, codes: np.ndarray) -> list[tuple[np.ndarray, tuple]]:
-        """The tracks of :meth:`unflatten` stacked per group, for a layout with no model and no
-        dropped level (an error-bounded file): per group, ``(coarse (count, n_L, 3), details)``,
-        details coarsest first ``(count, n_odd, 3)``, views of ``codes``. A group's tracks are
-        consecutive in every level's run, so each level of a group is one reshape."""
-        if self.model_joints or self.geodesics or self.drop:
-            raise ValueError("group_blocks reads a layout without a pose model or dropped levels")
-        pos = 0
+        def block(samples: int, g: TrackGroup) -> np.ndarray:  # (count, samples, dim)
+            return take(g.count * g.dim * samples, (g.count, g.dim, samples)).transpose(0, 2, 1)
 
-        def take(count: int, tracks: int, dim: int) -> np.ndarray:
-            nonlocal pos
-            out = codes[pos : pos + tracks * dim * count].reshape(tracks, dim, count).transpose(0, 2, 1)
-            pos += tracks * dim * count
-            return out
-
-        coarse = [take(self.coarse_size(), g.count, g.dim) for g in self.groups]
+        coarse = [block(self.coarse_size(), g) for g in self.groups]
         details = [[] for _ in self.groups]
-        for odd in self.detail_sizes():
+        for odd in self.detail_sizes()[: self.levels - self.drop]:
             for i, g in enumerate(self.groups):
-                details[i].append(take(odd, g.count, g.dim))
-        return [(c, tuple(d)) for c, d in zip(coarse, details)]
+                details[i].append(block(odd, g))
+        return mean, geodesics, [(c, tuple(d)) for c, d in zip(coarse, details)]

@@ -115,10 +115,15 @@ class EndPointResidual(eqx.Module):
         return end_point_residual(t, self.model, self.kinematics, self.end_points, self.fixed_joints, self.scale,
                                   self.prior, root_p, root_q, target, translations)
 
+    def pose(self, t, root_p, root_q, translations=None) -> tuple[jax.Array, jax.Array]:
+        """Local rotations ``(..., J, 4)`` and every point's position ``(..., M, 3)`` of the poses
+        ``t`` (one frame, or frames along leading axes)."""
+        rotations = self.model.full_rotations(t, root_q, self.fixed_joints)
+        return rotations, self.kinematics.positions(root_p, rotations, translations)
+
     def end_positions(self, t, root_p, root_q, translations=None) -> jax.Array:
         """``(E, 3)`` end-point positions of the pose ``t`` on one frame."""
-        rotations = self.model.full_rotations(t, root_q, self.fixed_joints)
-        return self.kinematics.positions(root_p, rotations, translations)[np.asarray(self.end_points)]
+        return self.pose(t, root_p, root_q, translations)[1][np.asarray(self.end_points)]
 
 
 class ClipResiduals(eqx.Module):
@@ -260,8 +265,7 @@ def _finish(residual: EndPointResidual, t, root_p, root_q, targets, translations
         rotations, positions = jax.vmap(residual.pose, in_axes=(0, 0, 0, None if translations is None else 0, 0))(
             t, root_p, root_q, translations, clips)
     else:
-        rotations = residual.model.full_rotations(t, root_q, residual.fixed_joints)
-        positions = residual.kinematics.positions(root_p, rotations, translations)
+        rotations, positions = residual.pose(t, root_p, root_q, translations)
     positions = positions[..., np.asarray(residual.end_points), :]
     return rotations, jnp.sqrt(jnp.mean(jnp.sum((positions - targets) ** 2, -1), -1))
 
@@ -363,15 +367,14 @@ def _frames_in_solve_dtype(root_positions, root_rotations, targets, translations
 
 
 def _drive(residual, options: IKOptions, k: int, root_positions, root_rotations, targets, translations, t0=None,
-           clips=None, segments=None) -> IKResult:
+           segments=None) -> IKResult:
     """The solve of every frame (see :func:`solve_ik`): ``residual`` an :class:`EndPointResidual`,
-    or a :class:`ClipResiduals` with ``clips`` (each frame's clip) and ``segments`` (each clip's
-    ``(start, stop)`` frames, every clip of more than 2 frames)."""
+    or a :class:`ClipResiduals` with ``segments``, each clip's ``(start, stop)`` frames in order
+    (checked by :func:`solve_ik_clips`, every clip of more than 2 frames)."""
     F = SOLVE_DTYPE
     n = targets.shape[0]
-    if clips is not None and (segments is None or [a for a, _ in segments] != [0] + [b for _, b in segments[:-1]]
-                              or segments[-1][1] != n or min(b - a for a, b in segments) <= 2):
-        raise ValueError("clips solved together need segments covering their frames in order, each of more than 2")
+    clips = None if segments is None else np.repeat(np.arange(len(segments), dtype=np.int32),
+                                                    [b - a for a, b in segments])
     solver = options.solver()
     # One executable per chunk size serves every stage (the step budget is an argument): tracing an
     # optimistix solve costs seconds, and the persistent compilation cache cannot skip it.
@@ -396,7 +399,7 @@ def _drive(residual, options: IKOptions, k: int, root_positions, root_rotations,
                         [np.asarray(start, F), pick(root_positions), pick(root_rotations), pick(targets),
                          pick(translations)] + [pick(a) for a in extra], chunk)
 
-    strategy = options.start(t0) if n > 2 or t0 is not None or clips is not None else ColdStart(options.max_steps)
+    strategy = options.start(t0) if n > 2 or t0 is not None else ColdStart(options.max_steps)
     start, max_steps, extra_steps = strategy(solve, n, k, segments)
     t, status, steps = solve(max_steps, start)
     steps = steps + extra_steps
@@ -463,7 +466,6 @@ def solve_ik_clips(models, kinematics, end_points: tuple[int, ...], root_positio
                   for i, (p, q, t) in enumerate(zip(root_positions, root_rotations, targets))]
         joined = [None if parts[0] is None else np.concatenate(parts) for parts in zip(*frames)]
         bounds = np.concatenate([[0], np.cumsum(lengths)])
-        clips = np.repeat(np.arange(count, dtype=np.int32), lengths)
-        result = _drive(residual, options, models[0].k, *joined, clips=clips,
+        result = _drive(residual, options, models[0].k, *joined,
                         segments=list(zip(bounds[:-1].tolist(), bounds[1:].tolist())))
     return [_handed_on(result, slice(a, b)) for a, b in zip(bounds[:-1], bounds[1:])]

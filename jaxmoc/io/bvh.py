@@ -573,7 +573,7 @@ def keeps_rotation(skeleton: Skeleton, j: int) -> bool:
 def project_joint(skeleton: Skeleton, j: int, q: np.ndarray) -> np.ndarray:
     """One joint's rotation track ``(T, 4)`` reduced to its rotation channels (unchanged with three)."""
     axes = rotation_axes(skeleton, j)
-    if keeps_rotation(skeleton, j):
+    if len(axes) == 3:  # keeps_rotation
         return q
     out = np.tile([1.0, 0.0, 0.0, 0.0], (q.shape[0], 1))
     if axes:
