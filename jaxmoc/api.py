@@ -170,16 +170,37 @@ def _pga_could_be_smaller(motion: Motion, settings: CodecSettings, fixed: set, b
     return smallest is None or smallest < bytes_in_hand
 
 
+#: The PGA/IK probe against a bound on every point is not decoded where the pose model alone (the
+#: clip's poses projected on it, no IK) leaves a point more than this many times the bound off:
+#: on Table 1's ten clips the probe's worst point was 0.52-1.19 times the projection's (k = 12;
+#: 4.4-69 cm), so at 4 times the probe would miss the bound by twice over. The probe's IK programs
+#: take 1.3-1.5 s to load in a new process (1000-frame walk, 2026-12-24).
+PROBE_SCREEN = 4.0
+
+
 def _pga_can_meet(motion: Motion, settings: CodecSettings, max_error_cm: float | None, shared_model=None) -> bool:
     """Whether one PGA/IK decode at fine settings (with ``shared_model``, where given) keeps every
-    point within ``max_error_cm``."""
-    if not split_motion(motion).model_joints:  # a rigid object: nothing for a pose model
+    point within ``max_error_cm`` (not decoded where :data:`PROBE_SCREEN` rules it out)."""
+    from .kinematics import reference_positions
+    from .metrics import position_errors
+    from .pga import PoseModel
+    from .rate import projected_positions
+
+    joints = split_motion(motion).model_joints
+    if not joints:  # a rigid object: nothing for a pose model
         return False
     if max_error_cm is None:
         return True
+    model = shared_model if shared_model is not None else PoseModel.fit(motion, k=settings.geodesics,
+                                                                      form=settings.form, joints=joints)
+    kept = position_errors(reference_positions(motion), projected_positions(motion, model.truncate(settings.geodesics)),
+                           motion.skeleton.cm_per_unit)
+    if kept["max_cm"] > PROBE_SCREEN * max_error_cm:
+        return False
     probe = dataclasses.replace(settings, end_joints="dense", position_step_cm=0.2, root_step_cm=0.2,
                                 rotation_step_deg=0.2, drop_levels=0)
-    return _keeps_bound(motion, encode(motion, probe, shared_model=shared_model).data, max_error_cm)
+    encoded = encode(motion, probe, full_model=None if shared_model is not None else model, shared_model=shared_model)
+    return _keeps_bound(motion, encoded.data, max_error_cm)
 
 
 def compress(motion: Motion, settings: CodecSettings | None = None, *, target_distortion: float | None = None,

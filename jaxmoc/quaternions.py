@@ -68,6 +68,8 @@ def identity(shape: tuple[int, ...] = (), dtype=jnp.float32) -> jax.Array:
 
 def multiply(p: jax.Array, q: jax.Array) -> jax.Array:
     """Hamilton product ``p q`` (apply ``q`` first, then ``p``). Shapes ``(..., 4)``."""
+    if type(p) is np.ndarray and type(q) is np.ndarray:  # the encoder's many small calls: no dispatch
+        return _multiply_numpy(p, q)
     xp = array_namespace(p, q)
     if xp is np:  # the same products, written into one array (NumPy's stack costs more than the arithmetic)
         return _multiply_numpy(np.asarray(p), np.asarray(q))
@@ -85,7 +87,7 @@ _FEW_QUATERNIONS = 512
 
 
 def _multiply_numpy(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    shape = np.broadcast_shapes(p.shape, q.shape)
+    shape = p.shape if p.shape == q.shape else np.broadcast_shapes(p.shape, q.shape)
     if math.prod(shape) <= 4 * _FEW_QUATERNIONS:
         sign = _PRODUCT_SIGN.astype(np.result_type(p, q), copy=False)
         terms = p[..., None, :] * q[..., _PRODUCT_Q] * sign  # (..., 4 components, 4 terms)
@@ -109,8 +111,13 @@ def _cross_numpy(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def conjugate(q: jax.Array) -> jax.Array:
     """``(w, -x, -y, -z)``: the inverse of a unit quaternion."""
+    if type(q) is np.ndarray and q.dtype == np.float64:
+        return q * _CONJUGATE
     xp = array_namespace(q)
     return q * xp.asarray([1.0, -1.0, -1.0, -1.0], dtype=q.dtype)
+
+
+_CONJUGATE = np.array([1.0, -1.0, -1.0, -1.0])
 
 
 inverse = conjugate

@@ -33,7 +33,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import metrics
+from . import cache, metrics
 from .codec import BoundedEncoded, BoundedSettings, CodecSettings, Encoded, decode, encode, encode_bounded
 from .codec.encoder import check_pose_to_model
 from .errors import JaxmocError
@@ -293,19 +293,30 @@ def _k_candidates(motion: Motion, positions: np.ndarray, n_dof: int, target: flo
     ks = [k for k in K_CANDIDATES if k <= n_dof] or [n_dof]
     if target is None:
         return ks
-    import jax.numpy as jnp
-
     full = PoseModel.fit(motion) if model is None else model
-    joints = list(full.joints)
-    poses = jnp.asarray(motion.rotations[:, joints], jnp.float32)
     for i, k in enumerate(ks):
         model = full.truncate(k).padded(max(ks))  # zero geodesics: the same poses, one program for every k
-        projected = np.array(motion.rotations, np.float64)
-        projected[:, joints] = np.asarray(model.project(poses))
-        d = metrics.distortion(positions, reference_positions(motion.replace(rotations=projected)))
-        if d <= 1.3 * target:
+        if metrics.distortion(positions, projected_positions(motion, model)) <= 1.3 * target:
             return ks[i:]
     return ks[-1:]
+
+
+#: Frames a call of the projection program takes (the last call padded): one program a model size.
+PROJECTION_CHUNK = 256
+
+
+def projected_positions(motion: Motion, model: PoseModel) -> np.ndarray:
+    """``(T, M, 3)`` float64 global positions of ``motion`` with the rotations of ``model``'s joints
+    replaced by their projection on it (the true root and trajectories, no IK): what the pose model
+    alone keeps of the clip."""
+    import jax.numpy as jnp
+
+    joints = list(model.joints)
+    poses = np.asarray(motion.rotations[:, joints], np.float32)
+    (kept,) = cache.in_chunks(lambda part: (model.project(jnp.asarray(part)),), [poses], PROJECTION_CHUNK)
+    projected = np.array(motion.rotations, np.float64)
+    projected[:, joints] = kept
+    return reference_positions(motion.replace(rotations=projected))
 
 
 @dataclasses.dataclass
@@ -323,9 +334,15 @@ def choose_bound(motion: Motion, target_distortion: float | None = None, max_err
     """The error-bounded file with the loosest bound ``E`` that meets the targets.
 
     Every point within ``max_error_cm`` holds by construction; an end-joint bound is a bound on
-    some points, so the tighter of the two is used. A distortion target is met by lowering ``E``
-    (the distortion of these files grows about linearly with ``E``): from a first guess, each trial
-    rescales ``E`` by ``0.97 · target / d``, and the loosest passing trial wins.
+    some points, so the tighter of the two is used. A distortion target is met by searching ``E``
+    (the distortion of these files grows about linearly with ``E``, and their size falls with
+    it), in at most ``search_steps`` encodes: from a first guess, each trial rescales ``E`` by
+    ``0.97 · target / d`` until one passes and one fails; then each next ``E`` lies between the
+    loosest pass and the tightest failure, on the line through them at :data:`BOUND_AIM` of the
+    target (a tighter ``E`` than a pass would only make a larger file, a looser one than a
+    failure would fail). The search stops when the two bounds are within :data:`BOUND_BRACKET`
+    of each other or their files within :data:`BOUND_GAIN` of the pass's bytes, where no trial
+    between them could save more. The smallest passing file wins.
     """
     if target_distortion is None and max_error_cm is None and max_end_joint_error_cm is None:
         raise ValueError("give target_distortion, max_error_cm and/or max_end_joint_error_cm")
@@ -334,7 +351,7 @@ def choose_bound(motion: Motion, target_distortion: float | None = None, max_err
     base = base or BoundedSettings(min(bounds) if bounds else 1.0)
     bound = min(bounds) if bounds else None
     trials: list[dict] = []
-    best = None
+    best = None  # (encoded, d) of the smallest passing file
     e = bound if bound is not None else 2.0 * target_distortion  # cm: a guess that the loop corrects
     for _ in range(search_steps if target_distortion is not None else 1):
         if bound is not None:
@@ -348,9 +365,40 @@ def choose_bound(motion: Motion, target_distortion: float | None = None, max_err
             on_trial(trials[-1], search_steps if target_distortion is not None else 1)
         if ok and (best is None or len(enc.data) < len(best[0].data)):
             best = (enc, d)
-        if target_distortion is None or (ok and bound is not None and e >= bound) or not 0 < d < math.inf:
+        if target_distortion is None or not 0 < d < math.inf:
             break  # done, or a motionless clip (d undefined or infinite whatever the bound)
-        e *= 0.97 * target_distortion / max(d, 1e-12)
+        e = _next_bound(trials, target_distortion, bound)
+        if e is None:
+            break
     if best is None:
         raise JaxmocError(f"no error bound tried reaches distortion {target_distortion} on this clip")
     return BoundedResult(best[0], best[1], trials)
+
+
+#: The distortion search's aim between a passing and a failing bound (a fraction of the target),
+#: and when it stops: a bracket narrower than this ratio of bounds, or whose files differ by less
+#: than this fraction of bytes.
+BOUND_AIM, BOUND_BRACKET, BOUND_GAIN = 0.99, 1.02, 0.01
+
+
+def _next_bound(trials: list[dict], target: float, bound: float | None) -> float | None:
+    """The next bound to try after ``trials`` (see :func:`choose_bound`), or None to stop."""
+    passes = [t for t in trials if t["ok"]]
+    failures = [t for t in trials if not t["ok"]]
+    if not failures:  # looser, but by at least the bracket's width (a pass just under the target)
+        low = max(passes, key=lambda t: t["max_error_cm"])
+        if bound is not None and low["max_error_cm"] >= bound:
+            return None  # the error bound given passes: nothing looser is allowed
+        return low["max_error_cm"] * max(0.97 * target / max(low["distortion"], 1e-12), BOUND_BRACKET)
+    if not passes:
+        high = min(failures, key=lambda t: t["max_error_cm"])
+        return high["max_error_cm"] * 0.97 * target / high["distortion"]
+    low = max(passes, key=lambda t: t["max_error_cm"])  # the loosest pass and the tightest failure
+    high = min(failures, key=lambda t: t["max_error_cm"])
+    e_low, e_high = low["max_error_cm"], high["max_error_cm"]
+    if e_high <= e_low * BOUND_BRACKET or low["bytes"] - high["bytes"] <= BOUND_GAIN * low["bytes"]:
+        return None  # a looser pass could not save more
+    d_low, d_high = low["distortion"], high["distortion"]  # d_low <= target < d_high
+    guess = e_low + (BOUND_AIM * target - d_low) * (e_high - e_low) / (d_high - d_low)
+    margin = 0.1 * (e_high - e_low)  # never on either end: each trial must narrow the bracket
+    return min(max(guess, e_low + margin), e_high - margin)

@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import types
 
 import numpy as np
 import pytest
@@ -113,3 +114,24 @@ def test_an_unknown_representation_or_a_bounded_file_without_a_bound_is_refused(
         encode_motion(walk, SETTINGS, target_distortion=5.0, representation="wavelet")
     with pytest.raises(JaxmocError, match="needs a bound"):
         encode_motion(walk, SETTINGS, representation="bounded")
+
+
+def test_the_pga_probe_runs_only_where_the_pose_model_alone_comes_within_four_bounds(walk, monkeypatch):
+    """Against a bound on every point, the PGA/IK probe (an encode at fine settings and its IK
+    decode) is skipped where projecting the clip on its pose model leaves a point over
+    PROBE_SCREEN bounds off; elsewhere it is encoded and measured as before."""
+    from jaxmoc.api import PROBE_SCREEN, _pga_can_meet
+    from jaxmoc.metrics import position_errors
+    from jaxmoc.pga import PoseModel
+    from jaxmoc.rate import projected_positions
+
+    model = PoseModel.fit(walk, k=SETTINGS.geodesics, joints=tuple(range(1, walk.skeleton.num_joints)))
+    worst = position_errors(reference_positions(walk), projected_positions(walk, model), walk.skeleton.cm_per_unit)["max_cm"]
+    probes = []
+    monkeypatch.setattr(jaxmoc.api, "encode", lambda motion, settings, **k: probes.append(settings) or
+                        types.SimpleNamespace(data=b"probe"))
+    monkeypatch.setattr(jaxmoc.api, "_keeps_bound", lambda motion, data, bound: True)
+    assert worst > PROBE_SCREEN * 1.0  # the walk's pose model alone misses 1 cm more than fourfold
+    assert not _pga_can_meet(walk, SETTINGS, 1.0) and not probes
+    assert _pga_can_meet(walk, SETTINGS, 1.01 * worst / PROBE_SCREEN)
+    assert [(p.end_joints, p.position_step_cm, p.drop_levels, p.geodesics) for p in probes] == [("dense", 0.2, 0, 12)]

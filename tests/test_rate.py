@@ -173,3 +173,57 @@ def test_a_short_clip_skips_a_pga_search_that_cannot_win(walk):
     encoded = encode_motion(short, max_error_cm=1.0, on_trial=lambda trial, planned: seen.append(trial))
     assert encoded.representation == "bounded" and seen and all(t["representation"] == "bounded" for t in seen)
     assert smallest_pga_bytes(short) >= len(encoded.data)
+
+
+def _trials(*measured):
+    """Trial records of ``(E, d, bytes)`` against a target of 5."""
+    return [{"max_error_cm": e, "distortion": d, "bytes": size, "ok": d <= 5.0} for e, d, size in measured]
+
+
+def test_the_bound_search_rescales_until_it_brackets_the_target():
+    from jaxmoc.rate import BOUND_BRACKET, _next_bound
+
+    assert _next_bound(_trials((10.0, 6.0, 900)), 5.0, None) == pytest.approx(10.0 * 0.97 * 5.0 / 6.0)
+    assert _next_bound(_trials((4.0, 2.5, 900)), 5.0, None) == pytest.approx(4.0 * 0.97 * 2.0)
+    # a pass just under the target: looser all the same, by the bracket's width
+    assert _next_bound(_trials((4.0, 4.99, 900)), 5.0, None) == pytest.approx(4.0 * BOUND_BRACKET)
+
+
+def test_the_bound_search_splits_its_bracket_on_the_line_at_its_aim():
+    from jaxmoc.rate import BOUND_AIM, _next_bound
+
+    # d = E / 2 between a pass at E = 8 (d 4) and a failure at E = 12 (d 6): the line meets the aim at 2 * 0.99 * 5
+    assert _next_bound(_trials((12.0, 6.0, 800), (8.0, 4.0, 900)), 5.0, None) == pytest.approx(2 * BOUND_AIM * 5.0)
+    # the loosest pass and the tightest failure count, whatever the order of the trials
+    assert _next_bound(_trials((8.0, 4.0, 900), (14.0, 9.0, 700), (12.0, 6.0, 800), (6.0, 3.0, 950)), 5.0,
+                       None) == pytest.approx(2 * BOUND_AIM * 5.0)
+    # never at the bracket's ends, whatever the line says
+    assert _next_bound(_trials((12.0, 40.0, 800), (8.0, 4.0, 900)), 5.0, None) == pytest.approx(8.4)
+    assert _next_bound(_trials((12.0, 5.0001, 800), (8.0, 3.0, 900)), 5.0, None) == pytest.approx(11.6)
+
+
+def test_the_bound_search_stops_where_no_trial_could_make_a_smaller_file():
+    from jaxmoc.rate import _next_bound
+
+    assert _next_bound(_trials((8.1, 5.2, 880), (8.0, 4.0, 900)), 5.0, None) is None  # bounds within 2 %
+    assert _next_bound(_trials((9.0, 5.5, 895), (8.0, 4.0, 900)), 5.0, None) is None  # files within 1 %
+    assert _next_bound(_trials((3.0, 2.0, 900)), 5.0, 3.0) is None  # a pass at the error bound given
+    assert _next_bound(_trials((9.0, 5.5, 880), (8.0, 4.0, 900)), 5.0, None) is not None
+
+
+def test_the_bound_search_meets_the_target_trying_each_bound_inside_what_it_knows(walk):
+    """On a real clip: the file's real decode meets the target; each trial after the first lies
+    strictly between the loosest pass and the tightest failure before it; the smallest pass wins."""
+    from jaxmoc.kinematics import reference_positions
+    from jaxmoc.rate import choose_bound
+
+    result = choose_bound(walk, target_distortion=5.1)
+    decoded = jaxmoc.decompress(result.encoded.data)
+    assert distortion(reference_positions(walk), reference_positions(decoded)) <= 5.1
+    trials = result.trials
+    assert 1 <= len(trials) <= 5
+    for i, trial in enumerate(trials[1:], 1):
+        passes = [t["max_error_cm"] for t in trials[:i] if t["ok"]]
+        failures = [t["max_error_cm"] for t in trials[:i] if not t["ok"]]
+        assert max(passes, default=0.0) < trial["max_error_cm"] < min(failures, default=np.inf)
+    assert len(result.encoded.data) == min(t["bytes"] for t in trials if t["ok"])
