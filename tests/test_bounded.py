@@ -445,3 +445,33 @@ def test_batch_decoding_equals_per_file_decoding(encoded, name):
         assert np.abs(batch["positions"][i] - reference).max() * cm < float32_fk
 
 
+
+
+def test_a_rotation_track_whose_decode_strays_from_the_closed_loop_is_found():
+    """Joint 2 decoded 0.01 rad off at one frame (float32 rounding is about 1e-6 rad): only its
+    track (joint j is track j + 1) is named."""
+    from jaxmoc.codec.bounded import STRAY_ANGLE, _stray_tracks
+    from jaxmoc.quaternions import axis_rotation, multiply
+
+    walk = jaxmoc.load(jaxmoc.sample_path("walk")).slice(0, 8)
+    ours = [np.asarray(walk.root_positions, np.float64)] + [np.asarray(walk.rotations[:, j], np.float64)
+                                                            for j in range(walk.skeleton.num_joints)]
+    rotations = np.array(walk.rotations, np.float64)
+    rotations[5, 2] = multiply(rotations[5, 2], np.asarray(axis_rotation(0, np.array(0.01))))
+    rotations[3, 4] = multiply(rotations[3, 4], np.asarray(axis_rotation(1, np.array(0.1 * STRAY_ANGLE))))
+    assert _stray_tracks(walk.replace(rotations=rotations), ours) == [3]
+    assert _stray_tracks(walk, ours) == []
+
+
+def test_a_joint_whose_steps_reach_half_turns_still_keeps_the_bound(tmp_path):
+    """A 161-frame cut of the walk, through BVH text: at 2 and 5 cm the thumb's steps (its lever
+    is 4 cm) grow to 1-2 rad, where the decoder's float32 prediction could flip between nearly
+    opposite neighbours and leave the closed loop's by a half turn. The encoder refused it
+    ("finer than float32 decoding holds"); now that track takes finer steps, and the bound holds."""
+    path = tmp_path / "cut.bvh"
+    jaxmoc.save(jaxmoc.load(jaxmoc.sample_path("walk")).slice(428, 589), path)
+    motion = jaxmoc.load(path)
+    for bound in (2.0, 5.0):
+        data = jaxmoc.compress(motion, max_error_cm=bound, representation="bounded")
+        error = np.linalg.norm(reference_positions(jaxmoc.decompress(data)) - reference_positions(motion), axis=-1)
+        assert error.max() * motion.skeleton.cm_per_unit <= bound

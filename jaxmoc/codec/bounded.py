@@ -632,26 +632,52 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
 def _checked_file(code, steps, target: float, coded, error_of, bound: float, reference, pack):
     """``(bytes, steps, measured cm)`` of the file of ``coded`` (``code(steps, target)``'s
     ``[(codes, reconstruction)]`` per track), checked with the decoder itself (float32): where it
-    moves a point past ``bound`` the rounding aims lower by twice what float32 added, then (or where
-    the float64 reconstruction is over) all steps tighten; ``None`` if nothing holds.
+    moves a point past ``bound``, the rotation tracks whose decode strays from the closed loop's
+    (:func:`_stray_tracks`) take finer steps; otherwise the rounding aims lower by twice what
+    float32 added, then (or where the float64 reconstruction is over) all steps tighten; ``None``
+    if nothing holds.
 
     ``error_of`` gives the float64 error (cm) of reconstructions, ``pack(steps, codes, error cm)``
     the file."""
     for attempt in range(MAX_TIGHTENING):
         codes, error = [c for c, _ in coded], error_of([r for _, r in coded])
+        stray = []
         if error <= bound:  # else re-rounding after a moved prediction failed somewhere: tighten
-            measured = max_error_cm(reference, decode_bounded(pack(steps, codes, error)))
+            decoded = decode_bounded(pack(steps, codes, error))
+            measured = max_error_cm(reference, decoded)
             if measured <= bound:
                 # the header reports what the decoder measured (it does not change the decode)
                 return pack(steps, codes, measured), steps, measured
-        if error <= bound and measured - error >= 0.5 * bound:
+            stray = _stray_tracks(decoded, [r for _, r in coded])
+        if stray:
+            steps = steps.copy()
+            steps[stray] = np.where(steps[stray] > STRAY_STEP, STRAY_STEP, 0.5 * steps[stray])
+        elif error <= bound and measured - error >= 0.5 * bound:
             return None  # float32 alone moves points by half the bound: no step can fix that
-        if error <= bound and attempt < 3:
+        elif error <= bound and attempt < 3:
             target = max(min(target, error) - 2.0 * max(measured - error, DECODE_TOLERANCE_CM), 0.5 * bound)
         else:
             steps = steps * 0.97
         coded = code(steps, target)
     return None
+
+
+#: A rotation track whose decode strays this far (radians, at some frame) from the closed loop's
+#: float64 reconstruction is not float32 rounding (about 1e-6) but a coding that amplifies it: steps
+#: of a radian or more (a joint whose subtree is short against the bound) put rotation vectors
+#: and details near a half turn, where the prediction flips between nearly opposite neighbours.
+STRAY_ANGLE = 1e-3
+#: The step such a track takes first (radians); one already finer halves.
+STRAY_STEP = 0.25
+
+
+def _stray_tracks(decoded: Motion, reconstructions: list) -> list[int]:
+    """The rotation tracks (indices into the track list: joint ``j`` is track ``j + 1``) whose
+    decoded rotations are more than :data:`STRAY_ANGLE` from ``reconstructions``' at some frame."""
+    joints = decoded.skeleton.num_joints
+    ours = np.stack(reconstructions[1 : 1 + joints], axis=1)
+    dots = np.abs(np.sum(np.asarray(decoded.rotations, np.float64) * ours, axis=-1)).min(axis=0)
+    return [j + 1 for j in np.flatnonzero(2.0 * np.arccos(np.minimum(dots, 1.0)) > STRAY_ANGLE)]
 
 
 def _floor_error(settings: BoundedSettings, error_cm: float) -> InvalidMotionError:
