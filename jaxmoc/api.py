@@ -181,20 +181,17 @@ PROBE_SCREEN = 4.0
 def _pga_can_meet(motion: Motion, settings: CodecSettings, max_error_cm: float | None, shared_model=None) -> bool:
     """Whether one PGA/IK decode at fine settings (with ``shared_model``, where given) keeps every
     point within ``max_error_cm`` (not decoded where :data:`PROBE_SCREEN` rules it out)."""
+    from .codec.encoder import clip_model
     from .kinematics import reference_positions
     from .metrics import position_errors
-    from .pga import PoseModel
     from .rate import projected_positions
 
-    joints = split_motion(motion).model_joints
-    if not joints:  # a rigid object: nothing for a pose model
+    if not split_motion(motion).model_joints:  # a rigid object: nothing for a pose model
         return False
     if max_error_cm is None:
         return True
-    model = shared_model if shared_model is not None else PoseModel.fit(motion, k=settings.geodesics,
-                                                                      form=settings.form, joints=joints)
-    kept = position_errors(reference_positions(motion), projected_positions(motion, model.truncate(settings.geodesics)),
-                           motion.skeleton.cm_per_unit)
+    model = clip_model(motion, settings, shared_model=shared_model)  # the probe's, as encode makes it
+    kept = position_errors(reference_positions(motion), projected_positions(motion, model), motion.skeleton.cm_per_unit)
     if kept["max_cm"] > PROBE_SCREEN * max_error_cm:
         return False
     probe = dataclasses.replace(settings, end_joints="dense", position_step_cm=0.2, root_step_cm=0.2,

@@ -118,6 +118,7 @@ def conjugate(q: jax.Array) -> jax.Array:
 
 
 _CONJUGATE = np.array([1.0, -1.0, -1.0, -1.0])
+_CONJUGATE.setflags(write=False)
 
 
 inverse = conjugate

@@ -331,7 +331,7 @@ class BoundedResult:
 def choose_bound(motion: Motion, target_distortion: float | None = None, max_error_cm: float | None = None,
                  max_end_joint_error_cm: float | None = None, base: BoundedSettings | None = None,
                  search_steps: int = 5, on_trial: OnTrial | None = None) -> BoundedResult:
-    """The error-bounded file with the loosest bound ``E`` that meets the targets.
+    """The smallest error-bounded file that meets the targets, searched over its bound ``E``.
 
     Every point within ``max_error_cm`` holds by construction; an end-joint bound is a bound on
     some points, so the tighter of the two is used. A distortion target is met by searching ``E``
@@ -382,23 +382,22 @@ BOUND_AIM, BOUND_BRACKET, BOUND_GAIN = 0.99, 1.02, 0.01
 
 
 def _next_bound(trials: list[dict], target: float, bound: float | None) -> float | None:
-    """The next bound to try after ``trials`` (see :func:`choose_bound`), or None to stop."""
-    passes = [t for t in trials if t["ok"]]
-    failures = [t for t in trials if not t["ok"]]
-    if not failures:  # looser, but by at least the bracket's width (a pass just under the target)
-        low = max(passes, key=lambda t: t["max_error_cm"])
-        if bound is not None and low["max_error_cm"] >= bound:
-            return None  # the error bound given passes: nothing looser is allowed
-        return low["max_error_cm"] * max(0.97 * target / max(low["distortion"], 1e-12), BOUND_BRACKET)
-    if not passes:
-        high = min(failures, key=lambda t: t["max_error_cm"])
-        return high["max_error_cm"] * 0.97 * target / high["distortion"]
-    low = max(passes, key=lambda t: t["max_error_cm"])  # the loosest pass and the tightest failure
-    high = min(failures, key=lambda t: t["max_error_cm"])
-    e_low, e_high = low["max_error_cm"], high["max_error_cm"]
+    """The next bound to try after ``trials`` (see :func:`choose_bound`), or None to stop: with no
+    failure yet, looser than the loosest pass (by at least :data:`BOUND_BRACKET`, within ``bound``
+    where one is given); with no pass yet, tighter than the tightest failure; else between them."""
+    measured = [t for t in trials if 0 < t["distortion"] < math.inf]  # choose_bound stops at any other
+    low = max((t for t in measured if t["ok"]), key=lambda t: t["max_error_cm"], default=None)  # the loosest pass
+    high = min((t for t in measured if not t["ok"]), key=lambda t: t["max_error_cm"], default=None)  # tightest failure
+    if low is None:
+        return None if high is None else high["max_error_cm"] * 0.97 * target / high["distortion"]
+    e_low, d_low = low["max_error_cm"], low["distortion"]
+    if high is None:
+        if bound is not None and e_low * BOUND_BRACKET >= bound:
+            return None  # the error bound given (nearly) passes: nothing looser is allowed
+        return e_low * max(0.97 * target / d_low, BOUND_BRACKET)
+    e_high, d_high = high["max_error_cm"], high["distortion"]  # d_low <= target < d_high
     if e_high <= e_low * BOUND_BRACKET or low["bytes"] - high["bytes"] <= BOUND_GAIN * low["bytes"]:
-        return None  # a looser pass could not save more
-    d_low, d_high = low["distortion"], high["distortion"]  # d_low <= target < d_high
+        return None  # a looser pass could not save more (or d fell as E grew: nothing to split)
     guess = e_low + (BOUND_AIM * target - d_low) * (e_high - e_low) / (d_high - d_low)
     margin = 0.1 * (e_high - e_low)  # never on either end: each trial must narrow the bracket
     return min(max(guess, e_low + margin), e_high - margin)

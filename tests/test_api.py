@@ -121,11 +121,11 @@ def test_the_pga_probe_runs_only_where_the_pose_model_alone_comes_within_four_bo
     decode) is skipped where projecting the clip on its pose model leaves a point over
     PROBE_SCREEN bounds off; elsewhere it is encoded and measured as before."""
     from jaxmoc.api import PROBE_SCREEN, _pga_can_meet
+    from jaxmoc.codec.encoder import clip_model
     from jaxmoc.metrics import position_errors
-    from jaxmoc.pga import PoseModel
     from jaxmoc.rate import projected_positions
 
-    model = PoseModel.fit(walk, k=SETTINGS.geodesics, joints=tuple(range(1, walk.skeleton.num_joints)))
+    model = clip_model(walk, SETTINGS)
     worst = position_errors(reference_positions(walk), projected_positions(walk, model), walk.skeleton.cm_per_unit)["max_cm"]
     probes = []
     monkeypatch.setattr(jaxmoc.api, "encode", lambda motion, settings, **k: probes.append(settings) or
@@ -135,3 +135,13 @@ def test_the_pga_probe_runs_only_where_the_pose_model_alone_comes_within_four_bo
     assert not _pga_can_meet(walk, SETTINGS, 1.0) and not probes
     assert _pga_can_meet(walk, SETTINGS, 1.01 * worst / PROBE_SCREEN)
     assert [(p.end_joints, p.position_step_cm, p.drop_levels, p.geodesics) for p in probes] == [("dense", 0.2, 0, 12)]
+
+
+def test_a_shared_model_that_does_not_fit_the_clip_is_refused_before_the_probe(walk):
+    from jaxmoc.api import _pga_can_meet
+    from jaxmoc.errors import InvalidSettingsError
+    from jaxmoc.pga import PoseModel
+
+    fewer = PoseModel.fit(walk, k=4, joints=tuple(range(2, walk.skeleton.num_joints)))
+    with pytest.raises(InvalidSettingsError, match="shared pose model covers joints"):
+        _pga_can_meet(walk, SETTINGS, 1.0, shared_model=fewer)

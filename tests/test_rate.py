@@ -209,6 +209,17 @@ def test_the_bound_search_stops_where_no_trial_could_make_a_smaller_file():
     assert _next_bound(_trials((9.0, 5.5, 895), (8.0, 4.0, 900)), 5.0, None) is None  # files within 1 %
     assert _next_bound(_trials((3.0, 2.0, 900)), 5.0, 3.0) is None  # a pass at the error bound given
     assert _next_bound(_trials((9.0, 5.5, 880), (8.0, 4.0, 900)), 5.0, None) is not None
+    assert _next_bound(_trials((3.0, 2.0, 900)), 5.0, 3.05) is None  # a pass within 2 % of the bound given
+    assert _next_bound(_trials((3.0, 2.0, 900)), 5.0, 4.0) == pytest.approx(3.0 * 0.97 * 2.5)  # kept inside by choose_bound
+    assert _next_bound(_trials((8.0, 5.5, 880), (9.0, 4.0, 850)), 5.0, None) is None  # d fell as E grew
+
+
+def test_the_bound_search_goes_tighter_after_failures_and_ignores_undefined_distortions():
+    from jaxmoc.rate import _next_bound
+
+    assert _next_bound(_trials((12.0, 6.0, 800), (10.0, 5.5, 850)), 5.0, None) == pytest.approx(10.0 * 0.97 * 5.0 / 5.5)
+    assert _next_bound(_trials((12.0, 6.0, 800), (7.0, float("nan"), 900)), 5.0, None) == pytest.approx(12.0 * 0.97 * 5.0 / 6.0)
+    assert _next_bound(_trials((7.0, float("inf"), 900)), 5.0, None) is None
 
 
 def test_the_bound_search_meets_the_target_trying_each_bound_inside_what_it_knows(walk):
@@ -221,7 +232,7 @@ def test_the_bound_search_meets_the_target_trying_each_bound_inside_what_it_know
     decoded = jaxmoc.decompress(result.encoded.data)
     assert distortion(reference_positions(walk), reference_positions(decoded)) <= 5.1
     trials = result.trials
-    assert 1 <= len(trials) <= 5
+    assert len(trials) <= 5 and any(t["ok"] for t in trials) and any(not t["ok"] for t in trials)
     for i, trial in enumerate(trials[1:], 1):
         passes = [t["max_error_cm"] for t in trials[:i] if t["ok"]]
         failures = [t["max_error_cm"] for t in trials[:i] if not t["ok"]]

@@ -25,8 +25,10 @@ animated translations through the R^3 pyramid, each quantized closed-loop with a
   the coarser levels can cost more bits below than it saves, so the encoder tries a few depths and
   keeps the smallest file;
 * **the promise is checked on the file** the decoder itself (float32) reads back; where float32
-  moved a point past the bound, the rounding aims lower by twice what it added (up to three times),
-  then all steps shrink by 3 % until it holds.
+  moved a point past the bound, rotation tracks whose decode strays from the closed loop's by more
+  than float32 rounding (steps of a radian or more, near a half turn) take finer steps; otherwise
+  the rounding aims lower by twice what float32 added (up to three times), then all steps shrink
+  by 3 % until it holds.
 """
 
 from __future__ import annotations
@@ -634,31 +636,38 @@ def _checked_file(code, steps, target: float, coded, error_of, bound: float, ref
     ``[(codes, reconstruction)]`` per track), checked with the decoder itself (float32): where it
     moves a point past ``bound``, the rotation tracks whose decode strays from the closed loop's
     (:func:`_stray_tracks`) take finer steps; otherwise the rounding aims lower by twice what
-    float32 added, then (or where the float64 reconstruction is over) all steps tighten; ``None``
-    if nothing holds.
+    float32 added (up to three times), then (or where the float64 reconstruction is over) all
+    steps tighten; ``None`` if nothing holds.
 
     ``error_of`` gives the float64 error (cm) of reconstructions, ``pack(steps, codes, error cm)``
     the file."""
-    for attempt in range(MAX_TIGHTENING):
-        codes, error = [c for c, _ in coded], error_of([r for _, r in coded])
-        stray = []
-        if error <= bound:  # else re-rounding after a moved prediction failed somewhere: tighten
+    aims = 0
+    for _ in range(MAX_TIGHTENING):
+        codes, reconstructions = [c for c, _ in coded], [r for _, r in coded]
+        error = error_of(reconstructions)
+        if error > bound:  # re-rounding after a moved prediction failed somewhere
+            steps = steps * 0.97
+        else:
             decoded = decode_bounded(pack(steps, codes, error))
             measured = max_error_cm(reference, decoded)
             if measured <= bound:
                 # the header reports what the decoder measured (it does not change the decode)
                 return pack(steps, codes, measured), steps, measured
-            stray = _stray_tracks(decoded, [r for _, r in coded])
-        if stray:
-            steps = steps.copy()
-            steps[stray] = np.where(steps[stray] > STRAY_STEP, STRAY_STEP, 0.5 * steps[stray])
-        elif error <= bound and measured - error >= 0.5 * bound:
-            return None  # float32 alone moves points by half the bound: no step can fix that
-        elif error <= bound and attempt < 3:
-            target = max(min(target, error) - 2.0 * max(measured - error, DECODE_TOLERANCE_CM), 0.5 * bound)
-        else:
-            steps = steps * 0.97
-        coded = code(steps, target)
+            stray = [i for i in _stray_tracks(decoded, reconstructions) if steps[i] > STRAY_STEP * 2.0**-STRAY_HALVINGS]
+            if stray:
+                steps = steps.copy()
+                steps[stray] = np.where(steps[stray] > STRAY_STEP, STRAY_STEP, 0.5 * steps[stray])
+            elif measured - error >= 0.5 * bound:
+                return None  # float32 alone moves points by half the bound: no step can fix that
+            elif aims < 3:
+                aims += 1
+                target = max(min(target, error) - 2.0 * max(measured - error, DECODE_TOLERANCE_CM), 0.5 * bound)
+            else:
+                steps = steps * 0.97
+        try:
+            coded = code(steps, target)
+        except InvalidMotionError:  # steps so fine that the codes overflow
+            return None
     return None
 
 
@@ -667,8 +676,8 @@ def _checked_file(code, steps, target: float, coded, error_of, bound: float, ref
 #: of a radian or more (a joint whose subtree is short against the bound) put rotation vectors
 #: and details near a half turn, where the prediction flips between nearly opposite neighbours.
 STRAY_ANGLE = 1e-3
-#: The step such a track takes first (radians); one already finer halves.
-STRAY_STEP = 0.25
+#: The step such a track takes first (radians); one already finer halves, at most this many times.
+STRAY_STEP, STRAY_HALVINGS = 0.25, 6
 
 
 def _stray_tracks(decoded: Motion, reconstructions: list) -> list[int]:
@@ -676,8 +685,10 @@ def _stray_tracks(decoded: Motion, reconstructions: list) -> list[int]:
     decoded rotations are more than :data:`STRAY_ANGLE` from ``reconstructions``' at some frame."""
     joints = decoded.skeleton.num_joints
     ours = np.stack(reconstructions[1 : 1 + joints], axis=1)
-    dots = np.abs(np.sum(np.asarray(decoded.rotations, np.float64) * ours, axis=-1)).min(axis=0)
-    return [j + 1 for j in np.flatnonzero(2.0 * np.arccos(np.minimum(dots, 1.0)) > STRAY_ANGLE)]
+    # the angle of ours^-1 decoded from its vector part and w (arccos of w alone is ill-conditioned near 0)
+    turn = quat.multiply(quat.conjugate(ours), np.asarray(decoded.rotations, np.float64))
+    angle = 2.0 * np.arctan2(np.linalg.norm(turn[..., 1:], axis=-1), np.abs(turn[..., 0]))
+    return [j + 1 for j in np.flatnonzero(angle.max(axis=0) > STRAY_ANGLE)]
 
 
 def _floor_error(settings: BoundedSettings, error_cm: float) -> InvalidMotionError:

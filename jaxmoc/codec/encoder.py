@@ -68,6 +68,23 @@ class Encoded:
                 f"{s.position_step_cm:.2f} cm / {s.rotation_step_deg:.2f} deg")
 
 
+def clip_model(motion: Motion, settings: CodecSettings, full_model: PoseModel | None = None,
+               shared_model: PoseModel | None = None) -> PoseModel:
+    """The pose model a PGA/IK file of ``motion`` uses: ``settings.geodesics`` geodesics in
+    ``settings.form`` of ``shared_model`` (checked: it must cover the clip's joints with enough
+    geodesics), else of ``full_model`` (a fit of the clip with at least that many), else of a fit now."""
+    joints = split_motion(motion).model_joints
+    if shared_model is not None:
+        if shared_model.joints != joints or shared_model.k < settings.geodesics:
+            raise InvalidSettingsError(f"the shared pose model covers joints {shared_model.joints[:3]}... with "
+                                       f"{shared_model.k} geodesics; this clip needs its joints {joints[:3]}... "
+                                       f"and k = {settings.geodesics}: fit the model on clips of this skeleton")
+        full_model = shared_model
+    elif full_model is None or full_model.k < settings.geodesics:
+        full_model = PoseModel.fit(motion, k=settings.geodesics, form=settings.form, joints=joints)
+    return full_model.truncate(settings.geodesics).with_form(settings.form)
+
+
 def encode(motion: Motion, settings: CodecSettings = CodecSettings(), *, positions=None, full_model=None,
            shared_model: PoseModel | None = None) -> Encoded:
     """Compress a motion with explicit settings (see :func:`jaxmoc.compress` for the usual entry point).
@@ -91,15 +108,7 @@ def encode(motion: Motion, settings: CodecSettings = CodecSettings(), *, positio
         from ..kinematics import reference_positions
 
         positions = reference_positions(motion)
-    if shared_model is not None:
-        if shared_model.joints != split.model_joints or shared_model.k < settings.geodesics:
-            raise InvalidSettingsError(f"the shared pose model covers joints {shared_model.joints[:3]}... with "
-                                       f"{shared_model.k} geodesics; this clip needs its joints {split.model_joints[:3]}... "
-                                       f"and k = {settings.geodesics}: fit the model on clips of this skeleton")
-        full_model = shared_model
-    elif full_model is None or full_model.k < settings.geodesics:
-        full_model = PoseModel.fit(motion, k=settings.geodesics, form=settings.form, joints=split.model_joints)
-    model = full_model.truncate(settings.geodesics).with_form(settings.form)
+    model = clip_model(motion, settings, full_model, shared_model)
     own = shared_model is None  # the model's codes head the code section; a shared model has a section of its own
     # quantized once: the file's k geodesics, or the shared model's whole for its section
     model_codes = quantize_model(model if own else shared_model, settings.model_step, settings.mean_step_deg)
