@@ -12,7 +12,6 @@ probe is skipped where the projection misses the bound that many times over. Wri
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import sys
@@ -29,28 +28,26 @@ def main():
     from table1 import CLIPS
 
     import jaxmoc
-    from jaxmoc.api import PROBE_SCREEN
+    from jaxmoc.api import PROBE_SCREEN, probe_settings
     from jaxmoc.codec import CodecSettings, decode, encode
-    from jaxmoc.codec.layout import split_motion
+    from jaxmoc.codec.encoder import clip_model
     from jaxmoc.kinematics import reference_positions
     from jaxmoc.metrics import position_errors
-    from jaxmoc.pga import PoseModel
     from jaxmoc.rate import projected_positions
 
     jaxmoc.enable_compilation_cache()
     settings = CodecSettings()
-    probe = dataclasses.replace(settings, end_joints="dense", position_step_cm=0.2, root_step_cm=0.2,
-                                rotation_step_deg=0.2, drop_levels=0)
+    probe = probe_settings(settings)
     rows = []
     for name, relative, skeleton, _ in CLIPS:
         motion = jaxmoc.load(DATA / relative, None if skeleton is None else DATA / skeleton)
         reference, cm = reference_positions(motion), motion.skeleton.cm_per_unit
-        model = PoseModel.fit(motion, k=settings.geodesics, joints=split_motion(motion).model_joints)
+        model = clip_model(motion, settings)  # the model the API's screen projects on
         start = time.perf_counter()
         projection = position_errors(reference, projected_positions(motion, model), cm)["max_cm"]
         screen_s = time.perf_counter() - start
         start = time.perf_counter()
-        decoded = decode(encode(motion, probe, full_model=model).data).motion
+        decoded = decode(encode(motion, probe, positions=reference, full_model=model).data).motion
         probe_s = time.perf_counter() - start
         worst = position_errors(reference, reference_positions(decoded), cm)["max_cm"]
         rows.append({"name": name, "frames": motion.num_frames, "projection_max_cm": projection,

@@ -18,7 +18,7 @@ from jaxmoc.kinematics import Kinematics, global_positions
 from jaxmoc.pga import PoseModel
 from jaxmoc.pyramid import analyze, synthesize
 
-from jaxmoc_test_helpers import data_file
+from helpers import data_file
 
 
 def test_load_largest_bvh(benchmark):

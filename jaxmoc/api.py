@@ -148,15 +148,16 @@ def check_targets(motion: Motion, **targets) -> None:
                     "cm): its distortion is undefined; give --max-error-cm CM instead")
 
 
-def _keeps_bound(motion: Motion, data: bytes, max_error_cm: float) -> bool:
+def _keeps_bound(motion: Motion, data: bytes, max_error_cm: float, reference=None) -> bool:
     """Whether the file's decode keeps every point within the bound, measured as for error-bounded
-    files (float64 FK, the decode tolerance kept in reserve)."""
+    files (float64 FK, the decode tolerance kept in reserve); ``reference``: the motion's
+    :func:`~jaxmoc.kinematics.reference_positions`, where already computed."""
     from .codec.bounded import DECODE_TOLERANCE_CM
     from .kinematics import reference_positions
     from .metrics import position_errors
 
-    error = position_errors(reference_positions(motion), reference_positions(decode(data).motion),
-                            motion.skeleton.cm_per_unit)
+    reference = reference_positions(motion) if reference is None else reference
+    error = position_errors(reference, reference_positions(decode(data).motion), motion.skeleton.cm_per_unit)
     return error["max_cm"] <= max_error_cm - DECODE_TOLERANCE_CM
 
 
@@ -191,13 +192,19 @@ def _pga_can_meet(motion: Motion, settings: CodecSettings, max_error_cm: float |
     if max_error_cm is None:
         return True
     model = clip_model(motion, settings, shared_model=shared_model)  # the probe's, as encode makes it
-    kept = position_errors(reference_positions(motion), projected_positions(motion, model), motion.skeleton.cm_per_unit)
+    reference = reference_positions(motion)
+    kept = position_errors(reference, projected_positions(motion, model), motion.skeleton.cm_per_unit)
     if kept["max_cm"] > PROBE_SCREEN * max_error_cm:
         return False
-    probe = dataclasses.replace(settings, end_joints="dense", position_step_cm=0.2, root_step_cm=0.2,
-                                rotation_step_deg=0.2, drop_levels=0)
-    encoded = encode(motion, probe, full_model=None if shared_model is not None else model, shared_model=shared_model)
-    return _keeps_bound(motion, encoded.data, max_error_cm)
+    encoded = encode(motion, probe_settings(settings), positions=reference, full_model=model, shared_model=shared_model)
+    return _keeps_bound(motion, encoded.data, max_error_cm, reference=reference)
+
+
+def probe_settings(settings: CodecSettings) -> CodecSettings:
+    """The PGA/IK probe against a bound on every point: ``settings`` at fine steps, dense end
+    joints, no dropped levels."""
+    return dataclasses.replace(settings, end_joints="dense", position_step_cm=0.2, root_step_cm=0.2,
+                               rotation_step_deg=0.2, drop_levels=0)
 
 
 def compress(motion: Motion, settings: CodecSettings | None = None, *, target_distortion: float | None = None,

@@ -295,13 +295,13 @@ def _k_candidates(motion: Motion, positions: np.ndarray, n_dof: int, target: flo
         return ks
     full = PoseModel.fit(motion) if model is None else model
     for i, k in enumerate(ks):
-        model = full.truncate(k).padded(max(ks))  # zero geodesics: the same poses, one program for every k
-        if metrics.distortion(positions, projected_positions(motion, model)) <= 1.3 * target:
+        if metrics.distortion(positions, projected_positions(motion, full.truncate(k))) <= 1.3 * target:
             return ks[i:]
     return ks[-1:]
 
 
-#: Frames a call of the projection program takes (the last call padded): one program a model size.
+#: Frames a call of the projection program takes (the last call padded); models are padded with
+#: zero geodesics (the same poses) to the largest ``k`` candidate: one program a skeleton.
 PROJECTION_CHUNK = 256
 
 
@@ -311,6 +311,7 @@ def projected_positions(motion: Motion, model: PoseModel) -> np.ndarray:
     alone keeps of the clip."""
     import jax.numpy as jnp
 
+    model = model.padded(max(K_CANDIDATES))
     joints = list(model.joints)
     poses = np.asarray(motion.rotations[:, joints], np.float32)
     (kept,) = cache.in_chunks(lambda part: (model.project(jnp.asarray(part)),), [poses], PROJECTION_CHUNK)

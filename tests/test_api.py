@@ -130,7 +130,7 @@ def test_the_pga_probe_runs_only_where_the_pose_model_alone_comes_within_four_bo
     probes = []
     monkeypatch.setattr(jaxmoc.api, "encode", lambda motion, settings, **k: probes.append(settings) or
                         types.SimpleNamespace(data=b"probe"))
-    monkeypatch.setattr(jaxmoc.api, "_keeps_bound", lambda motion, data, bound: True)
+    monkeypatch.setattr(jaxmoc.api, "_keeps_bound", lambda motion, data, bound, **measured: True)
     assert worst > PROBE_SCREEN * 1.0  # the walk's pose model alone misses 1 cm more than fourfold
     assert not _pga_can_meet(walk, SETTINGS, 1.0) and not probes
     assert _pga_can_meet(walk, SETTINGS, 1.01 * worst / PROBE_SCREEN)

@@ -685,9 +685,7 @@ def _stray_tracks(decoded: Motion, reconstructions: list) -> list[int]:
     decoded rotations are more than :data:`STRAY_ANGLE` from ``reconstructions``' at some frame."""
     joints = decoded.skeleton.num_joints
     ours = np.stack(reconstructions[1 : 1 + joints], axis=1)
-    # the angle of ours^-1 decoded from its vector part and w (arccos of w alone is ill-conditioned near 0)
-    turn = quat.multiply(quat.conjugate(ours), np.asarray(decoded.rotations, np.float64))
-    angle = 2.0 * np.arctan2(np.linalg.norm(turn[..., 1:], axis=-1), np.abs(turn[..., 0]))
+    angle = quat.geodesic_distance(ours, np.asarray(decoded.rotations, np.float64))
     return [j + 1 for j in np.flatnonzero(angle.max(axis=0) > STRAY_ANGLE)]
 
 

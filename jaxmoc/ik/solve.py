@@ -381,7 +381,7 @@ def _drive(residual, options: IKOptions, k: int, root_positions, root_rotations,
     chunk = min(options.chunk, length_bucket(n, 64))  # powers of two: a short clip does not compile a 512-frame solve
     compiled = {}
     suffix = "" if clips is None else ".clips"
-    extra = [] if clips is None else [np.asarray(clips, np.int32)]
+    extra = [] if clips is None else [clips]  # int32 (see _drive)
 
     def run(name, body, static, *arrays):
         if name not in compiled:
