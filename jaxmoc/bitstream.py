@@ -6,7 +6,8 @@ Layout (all integers little-endian)::
     0       4     magic b"JMOC"
     4       2     format version (1: PGA/IK; 2: a ``representation`` in the header, see jaxmoc.codec;
                   3: a pose model in a section of its own, see jaxmoc.codec.model;
-                  4: error-bounded rotation tracks in the chordal space, see jaxmoc.pyramid)
+                  4: error-bounded rotation tracks in the chordal space, see jaxmoc.pyramid;
+                  5: an error-bounded file's tracks stored as float32 values, see jaxmoc.codec.bounded)
     6       2     number of sections S
     8       ...   S sections, each: tag (4 ASCII bytes), method (1 byte), stored length (u32),
                   raw length (u32), then the stored bytes
@@ -37,8 +38,8 @@ __all__ = ["MAGIC", "VERSION", "VERSIONS", "pack", "assemble", "stored_sections"
 
 MAGIC = b"JMOC"
 #: The newest format version this module writes and reads; it reads every one of ``VERSIONS``.
-VERSION = 4
-VERSIONS = (1, 2, 3, 4)
+VERSION = 5
+VERSIONS = (1, 2, 3, 4, 5)
 MAX_SECTION_BYTES = 1 << 28
 #: A compressed section may inflate to at most this many times its stored size (or to
 #: :data:`MIN_EXPANSION_CAP` bytes, whichever is more). A moving clip's code section inflates 20

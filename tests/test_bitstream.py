@@ -157,7 +157,7 @@ def test_wrong_magic_and_empty():
     refused(b"", 0, "empty")
 
 
-@pytest.mark.parametrize("version,match", [(0, "unknown format version 0"), (5, "version 5 is not supported.*upgrade"),
+@pytest.mark.parametrize("version,match", [(0, "unknown format version 0"), (6, "version 6 is not supported.*upgrade"),
                                            (65535, "version 65535 is not supported")])
 def test_bad_version(version, match):
     refused(container(section(b"META", b"{}"), version=version), 4, match)

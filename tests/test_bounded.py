@@ -475,3 +475,102 @@ def test_a_joint_whose_steps_reach_half_turns_still_keeps_the_bound(tmp_path):
         data = jaxmoc.compress(motion, max_error_cm=bound, representation="bounded")
         error = np.linalg.norm(reference_positions(jaxmoc.decompress(data)) - reference_positions(motion), axis=-1)
         assert error.max() * motion.skeleton.cm_per_unit <= bound
+
+
+# -- a raw store: clips so short that their float32 values take fewer bytes than codes and steps --
+
+@pytest.fixture(scope="module")
+def raw_store(load_data):
+    """One frame of a MotionBuilder BVH (many joints at rest: its values compress below its
+    per-joint steps and codes) at 1 cm: ``(motion, reference, raw encoding, coded encoding)``."""
+    from jaxmoc.codec import bounded
+
+    m = load_data("bvh/05_20_mb.bvh").slice(0, 1)
+    ref = reference_positions(m)
+    raw = encode_bounded(m, BoundedSettings(1.0), reference=ref)
+    value_bytes = bounded.RAW_VALUE_BYTES
+    bounded.RAW_VALUE_BYTES = 10**9  # the raw store never tried: the coded file
+    try:
+        coded = encode_bounded(m, BoundedSettings(1.0), reference=ref)
+    finally:
+        bounded.RAW_VALUE_BYTES = value_bytes
+    return m, ref, raw, coded
+
+
+def test_a_clip_whose_codes_cost_more_than_its_values_is_stored_raw(raw_store):
+    m, ref, raw, coded = raw_store
+    assert raw.raw and not coded.raw
+    assert container_version(raw.data) == 5 and container_version(coded.data) == 4
+    assert len(raw.data) < len(coded.data)
+    meta = json.loads(unpack(raw.data)[b"META"][0])
+    assert meta["tracks"]["values"] == "float32" and meta["tracks"]["levels"] == 0 and "steps" not in meta["tracks"]
+    decoded = jaxmoc.decompress(raw.data)
+    cm = m.skeleton.cm_per_unit
+    # float32 values of float64 tracks: far inside any bound the encoder accepts
+    assert worst_error_cm(reference_positions(decoded), ref, cm) <= 1e-4
+    assert raw.measured_max_error_cm <= 1e-4
+    assert "stored raw" in raw.summary() and "stored raw" in jaxmoc.codec.describe(raw.data)
+    batch = jaxmoc.decode_batch([raw.data, coded.data], positions=True)
+    _same_rotations(batch["rotations"][0], decoded.rotations)
+    assert np.abs(batch["positions"][0] - ref).max() * cm <= 1e-4
+
+
+def test_a_raw_store_of_many_frames_decodes_in_windows_and_batches():
+    """A raw store as the encoder writes it (of 40 frames, which it would code): windows, whole
+    clips and batches decode its values, as the decoder's programs do for any error-bounded file."""
+    from jaxmoc.codec.bounded import _Tracks, _pack_raw
+    from jaxmoc.codec.layout import split_motion
+
+    walk = jaxmoc.load(jaxmoc.sample_path("walk")).slice(0, 40)
+    split = split_motion(walk)
+    tracks = _Tracks(walk, split.skeleton, split.animated, 0, "chordal")
+    data = _pack_raw(walk, split.skeleton, split.animated, tracks.raw_values(), 1.0, 0.0)
+    ref, cm = reference_positions(walk), walk.skeleton.cm_per_unit
+    whole = jaxmoc.decompress(data)
+    assert worst_error_cm(reference_positions(whole), ref, cm) <= 1e-4
+    window = jaxmoc.decompress(data, frames=(7, 30))
+    _same_rotations(window.rotations, whole.rotations[7:30])
+    rows = jaxmoc.decode_batch([data, data], starts=[3, 20], length=16)
+    _same_rotations(rows["rotations"][0], whole.rotations[3:19])
+    _same_rotations(rows["rotations"][1], whole.rotations[20:36])
+    clip = jaxmoc.decode_batch([data])
+    _same_rotations(clip["rotations"][0], whole.rotations)
+
+
+def _raw_corrupt_cases(data):
+    sections = unpack(data)
+    meta = json.loads(sections[b"META"][0])
+    code = sections[b"CODE"][0]
+
+    def forged(change=lambda m: None, code=code, version=5):
+        m = json.loads(json.dumps(meta))
+        change(m)
+        return pack([(b"META", json.dumps(m).encode()), (b"SKEL", sections[b"SKEL"][0]), (b"CODE", code)],
+                    version=version)
+
+    nan = bytearray(code)
+    nan[4:8] = struct.pack("<f", float("nan"))
+    huge = bytearray(code)
+    huge[4:8] = struct.pack("<f", 3e38)
+    return {
+        "values cut short": (forged(code=code[:-4]), "holds .* bytes, not the"),
+        "a value that is not finite": (forged(code=bytes(nan)), "not finite or out of range"),
+        "a value out of range": (forged(code=bytes(huge)), "not finite or out of range"),
+        "more frames than values": (forged(lambda m: m.update(frames=m["frames"] * 4)), "not the"),
+        "pyramid levels": (forged(lambda m: m["tracks"].update(levels=1)), "levels"),
+        "steps beside the values": (forged(lambda m: m["tracks"].update(steps={"root": 0.1})), "steps"),
+        "unknown values": (forged(lambda m: m["tracks"].update(values="float16")), "unknown track values"),
+        "a version-4 header storing values": (forged(version=4), "version-4 header stores float32"),
+    }
+
+
+@pytest.mark.parametrize("case", ["values cut short", "a value that is not finite", "a value out of range",
+                                  "more frames than values", "pyramid levels", "steps beside the values",
+                                  "unknown values", "a version-4 header storing values"])
+def test_corrupt_raw_stores_are_refused_in_one_line(raw_store, case):
+    data, message = _raw_corrupt_cases(raw_store[2].data)[case]
+    with pytest.raises(JmocFormatError, match=message) as info:
+        decode(data)
+    assert "\n" not in str(info.value)
+    with pytest.raises(JmocFormatError):
+        jaxmoc.codec.describe(data)

@@ -62,6 +62,9 @@ REPRESENTATION = "bounded"
 DECODE_TOLERANCE_CM = 1e-4
 #: Closed-loop rounds that may tighten every step before the encoder gives up.
 MAX_TIGHTENING = 30
+#: ``tracks.values`` of a raw store (format version 5): the tracks' samples as float32, no codes.
+RAW_VALUES = "float32"
+RAW_VALUE_BYTES = 4
 #: Passes, per level, that re-round codes at frames a coarser level's rounding put over the bound.
 MAX_REPAIRS = 3
 
@@ -246,6 +249,11 @@ class _Tracks:
             return self.project(i - 1, samples)
         parts = np.split(samples, np.cumsum(blocks)[:-1])
         return np.concatenate([self.project(i - 1, part) for part in parts if len(part)])
+
+    def raw_values(self) -> list:
+        """Every track's samples as a raw store keeps them, ``(N, 3)`` each: positions as they
+        are, rotations as rotation vectors ``log q`` (what the coarsest level quantizes)."""
+        return [quat.log(prepare(x, space)) if space in ROTATION_SPACES else x for x, space in self.samples]
 
     def code(self, i: int, step: float):
         """``(codes, reconstruction)`` of track ``i`` at ``step``, a stored step (closed loop, float64)."""
@@ -485,6 +493,8 @@ class BoundedEncoded:
         trials: ``(step / analytic step, max error cm)`` of every closed-loop trial (of the root
             position's step in the global rounds, of the track's step in the per-track rounds).
         encode_s: seconds.
+        raw: whether ``data`` is a raw store (format version 5: the tracks as float32 values, for
+            clips so short that their codes and steps take more bytes).
     """
 
     data: bytes
@@ -493,6 +503,7 @@ class BoundedEncoded:
     scale: float
     trials: list
     encode_s: float
+    raw: bool = False
     #: bytes a library shares with other clips: none (see :attr:`jaxmoc.codec.Encoded.shared_bytes`)
     shared_bytes = 0
 
@@ -503,7 +514,8 @@ class BoundedEncoded:
     def summary(self) -> str:
         """One line: what the encoder chose."""
         return (f"error-bounded, every point within {self.settings.max_error_cm:.4g} cm "
-                f"(measured {self.measured_max_error_cm:.4g} cm)")
+                f"(measured {self.measured_max_error_cm:.4g} cm)" + (", stored raw (float32 values: fewer bytes "
+                                                                      "than coded)" if self.raw else ""))
 
 
 def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None) -> BoundedEncoded:
@@ -628,7 +640,18 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
     if checked is None:
         raise _precision_error(settings, reference, s.cm_per_unit)
     data, steps, measured = checked
-    return BoundedEncoded(data, settings, measured, float(steps[0] / analytic[0]), trials, time.perf_counter() - start)
+    # 5. a clip so short that its float32 values take fewer bytes than its codes is stored raw
+    # (checked like any file); past twice the coded file's bytes their compression never got there
+    raw = False
+    if RAW_VALUE_BYTES * 3 * len(tracks.samples) * frames <= 2 * len(data):
+        values = tracks.raw_values()
+        raw_error = max_error_cm(reference, decode_bounded(_pack_raw(motion, skeleton, split.animated, values,
+                                                                     settings.max_error_cm, 0.0)))
+        stored = _pack_raw(motion, skeleton, split.animated, values, settings.max_error_cm, raw_error)
+        if raw_error <= bound and len(stored) < len(data):
+            data, measured, raw = stored, raw_error, True
+    return BoundedEncoded(data, settings, measured, float(steps[0] / analytic[0]), trials, time.perf_counter() - start,
+                          raw)
 
 
 def _checked_file(code, steps, target: float, coded, error_of, bound: float, reference, pack):
@@ -704,6 +727,26 @@ def _precision_error(settings: BoundedSettings, reference: np.ndarray, cm_per_un
         f"{far:.3g} cm from the origin; loosen the bound or move the motion nearer the origin")
 
 
+def _meta(motion: Motion, skeleton: Skeleton, animated, bound_cm: float, measured_cm: float, tracks: dict) -> dict:
+    """The header of an error-bounded file; ``tracks`` its coding's own entries (levels first)."""
+    return {
+        "representation": REPRESENTATION,
+        "frames": motion.num_frames,
+        "frame_time": motion.frame_time,
+        "cm_per_unit": skeleton.cm_per_unit,
+        "format": skeleton.source_format,
+        "bound_cm": bound_cm,
+        "encoder_max_error_cm": float(f"{measured_cm:.6g}"),
+        "tracks": {**tracks, "animated": list(animated), "translations": motion.joint_translations is not None},
+    }
+
+
+def _file(meta: dict, skeleton: Skeleton, code: bytes, version: int, frames: int) -> bytes:
+    sections = [(b"META", json.dumps(meta, separators=(",", ":")).encode()),
+                (b"SKEL", skeleton_text(skeleton).encode()), (b"CODE", code)]
+    return check_packed_ratio(pack(sections, version=version), frames, skeleton.num_joints)
+
+
 def _pack(motion: Motion, skeleton: Skeleton, animated, levels: int, steps: np.ndarray, codes, bound_cm: float,
           measured_cm: float, rotation_space: str) -> bytes:
     """The file: per-track steps (root, each joint's rotation, each animated translation) in the
@@ -712,24 +755,21 @@ def _pack(motion: Motion, skeleton: Skeleton, animated, levels: int, steps: np.n
     stored = stored_steps(steps)
     layout = Layout.bounded(motion.num_frames, levels, skeleton.num_joints, len(animated), rotation_space)
     flat = layout.flatten(np.zeros(0, np.int64), np.zeros(0, np.int64), codes)
-    meta = {
-        "representation": REPRESENTATION,
-        "frames": motion.num_frames,
-        "frame_time": motion.frame_time,
-        "cm_per_unit": skeleton.cm_per_unit,
-        "format": skeleton.source_format,
-        "bound_cm": bound_cm,
-        "encoder_max_error_cm": float(f"{measured_cm:.6g}"),
-        "tracks": {"levels": levels,
-                   "steps": {"root": float(stored[0]), "rotations": [float(x) for x in stored[1 : 1 + j]],
-                             "translations": [float(x) for x in stored[1 + j :]]},
-                   "animated": list(animated), "translations": motion.joint_translations is not None},
-    }
+    steps_of = {"root": float(stored[0]), "rotations": [float(x) for x in stored[1 : 1 + j]],
+                "translations": [float(x) for x in stored[1 + j :]]}
+    meta = _meta(motion, skeleton, animated, bound_cm, measured_cm, {"levels": levels, "steps": steps_of})
     if rotation_space != "quaternion":
         meta["tracks"]["rotation_space"] = rotation_space
-    sections = [(b"META", json.dumps(meta, separators=(",", ":")).encode()),
-                (b"SKEL", skeleton_text(skeleton).encode()), (b"CODE", encode_varints(flat))]
-    return check_packed_ratio(pack(sections, version=2 if rotation_space == "quaternion" else 4), motion.num_frames, j)
+    return _file(meta, skeleton, encode_varints(flat), 2 if rotation_space == "quaternion" else 4, motion.num_frames)
+
+
+def _pack_raw(motion: Motion, skeleton: Skeleton, animated, values: list, bound_cm: float, measured_cm: float) -> bytes:
+    """A raw store (format version 5): every track's ``values`` (:meth:`_Tracks.raw_values`) as
+    little-endian float32 in the file's track order, no pyramid and no steps."""
+    layout = Layout.bounded(motion.num_frames, 0, skeleton.num_joints, len(animated))
+    flat = layout.flatten(np.zeros(0), np.zeros(0), [(v, ()) for v in values], dtype=np.float64)
+    meta = _meta(motion, skeleton, animated, bound_cm, measured_cm, {"levels": 0, "values": RAW_VALUES})
+    return _file(meta, skeleton, flat.astype("<f4").tobytes(), 5, motion.num_frames)
 
 
 @dataclasses.dataclass
@@ -759,15 +799,18 @@ def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
     try:
         frames, tracks = int(meta["frames"]), meta["tracks"]
         levels, animated = tracks["levels"], tuple(tracks["animated"])
-        root_step = float(tracks["steps"]["root"])
-        rotation_steps = np.asarray(tracks["steps"]["rotations"], np.float64)
-        translation_steps = np.asarray(tracks["steps"]["translations"], np.float64)
+        values = tracks.get("values")  # absent: codes; a raw store's float32 values
+        if values is None:
+            root_step = float(tracks["steps"]["root"])
+            rotation_steps = np.asarray(tracks["steps"]["rotations"], np.float64)
+            translation_steps = np.asarray(tracks["steps"]["translations"], np.float64)
         with_translations = tracks["translations"]
         rotation_space = tracks.get("rotation_space", "quaternion")
         frame_time = float(meta["frame_time"])
         bound, measured = meta["bound_cm"], meta["encoder_max_error_cm"]
     except (ValueError, KeyError, TypeError, OverflowError, AttributeError) as e:
         raise JmocFormatError(path, meta_offset, f"header is malformed ({e.__class__.__name__}: {e})") from None
+    require(values in (None, RAW_VALUES), path, meta_offset, f"unknown track values {values!r}")
     require(1 <= frames <= LIMITS["frames"], path, meta_offset, f"absurd frame count {frames}")
     require(type(levels) is int and 0 <= levels <= min(LIMITS["levels"], max_levels(frames)), path, meta_offset,
             "bad pyramid levels")
@@ -781,6 +824,9 @@ def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
     require(all(type(a) is int and 0 < a < j for a in animated) and list(animated) == sorted(set(animated))
             and (with_translations or not animated), path, meta_offset,
             "animated joints out of range, repeated or out of order (joint 0, the root, is never among them)")
+    if values is not None:
+        require(levels == 0 and "steps" not in tracks, path, meta_offset, "a raw store has pyramid levels or steps")
+        return _read_raw(sections, meta, skeleton, frame_time, animated, with_translations, path)
     every = np.concatenate([[root_step], rotation_steps.reshape(-1), translation_steps.reshape(-1)])
     require(rotation_steps.shape == (j,) and translation_steps.shape == (len(animated),), path, meta_offset,
             f"step counts ({rotation_steps.size} rotations, {translation_steps.size} translations) do not match "
@@ -803,6 +849,24 @@ def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
         coarse.append(np.asarray(values[0], np.float32))
         details.append(tuple(np.asarray(v, np.float32) for v in values[1:]))
     return BoundedStored(skeleton, frame_time, meta, layout, tuple(coarse), tuple(details), animated,
+                         with_translations)
+
+
+def _read_raw(sections: dict, meta: dict, skeleton: Skeleton, frame_time: float, animated, with_translations: bool,
+              path) -> BoundedStored:
+    """:func:`read_bounded` of a raw store: its float32 values are the coarsest (only) level."""
+    layout = Layout.bounded(int(meta["frames"]), 0, skeleton.num_joints, len(animated))
+    code_raw, code_offset = sections[b"CODE"]
+    expected = layout.count()
+    require(len(code_raw) == RAW_VALUE_BYTES * expected, path, code_offset,
+            f"code section holds {len(code_raw)} bytes, not the {RAW_VALUE_BYTES * expected} of the "
+            f"{expected} float32 values the header implies")
+    values = np.frombuffer(code_raw, "<f4").astype(np.float32)
+    # a forged value can be anything: no coordinate or rotation vector of motion capture is this large
+    require(np.all(np.isfinite(values)) and (not values.size or np.abs(values).max() <= MAX_COORDINATE), path,
+            code_offset, "a stored value is not finite or out of range")
+    coarse = tuple(block for block, _ in layout.group_blocks(values))
+    return BoundedStored(skeleton, frame_time, meta, layout, coarse, tuple(() for _ in coarse), animated,
                          with_translations)
 
 

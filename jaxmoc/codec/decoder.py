@@ -323,13 +323,15 @@ def describe(data: bytes, path=None) -> str:
              f"  frames      {meta['frames']} at {1 / meta['frame_time']:.3f} fps"]
     tr = meta["tracks"]
     if meta["representation"] == "bounded":
+        joints = read_skeleton(sections, meta, path).num_joints
         lines += [
             f"  coding      error-bounded: every joint and End Site within {meta['bound_cm']:.4g} cm "
             f"(measured at encoding: {meta['encoder_max_error_cm']:.4g} cm)",
-            f"  skeleton    {meta['format']}, {len(tr['steps']['rotations'])} joints, unit {meta['cm_per_unit']:.4g} cm",
+            f"  skeleton    {meta['format']}, {joints} joints, unit {meta['cm_per_unit']:.4g} cm",
             f"  tracks      every joint's rotation, the root position"
             + (f", {len(tr['animated'])} animated translations" if tr["animated"] else "")
-            + f"; {tr['levels']} pyramid levels",
+            + ("; stored raw, as float32 values (fewer bytes than coded)" if "values" in tr
+               else f"; {tr['levels']} pyramid levels"),
         ]
     else:
         mm = meta["model"]

@@ -119,8 +119,11 @@ def read_meta(sections: dict, path, version: int = 1, file_bytes: int | None = N
             f"bad unit: {cm!r} cm per file unit is not within {low:g} to {high:g}")
     require(meta.get("format") in ("bvh", "asf"), path, offset, "unknown skeleton format")
     meta["frame_time"], meta["cm_per_unit"] = float(ft), float(cm)
-    if representation == "bounded" and isinstance(tracks := meta.get("tracks"), dict) and "rotation_space" in tracks:
-        require(version >= 4, path, offset, f"a version-{version} header names a rotation space")
+    if representation == "bounded" and isinstance(tracks := meta.get("tracks"), dict):
+        if "rotation_space" in tracks:
+            require(version >= 4, path, offset, f"a version-{version} header names a rotation space")
+        if "values" in tracks:
+            require(version >= 5, path, offset, f"a version-{version} header stores float32 values")
     if representation == "pga":
         if isinstance(model := meta.get("model"), dict) and model.get("shared"):
             _merge_model_section(meta, sections, path, offset, version)
@@ -146,8 +149,12 @@ def _check_ratio(meta: dict, file_bytes: int, path, offset: int) -> None:
     """Refuse a header whose frames and joints are more than :data:`MAX_RATIO` times the file can hold."""
     try:
         tracks = meta["tracks"]
-        joints = (len(tracks["steps"]["rotations"]) if meta["representation"] == "bounded"
-                  else len(meta["model"]["joints"]) + len(tracks["chain"]))
+        if meta["representation"] == "pga":
+            joints = len(meta["model"]["joints"]) + len(tracks["chain"])
+        elif "values" in tracks:  # a raw store: its CODE section holds its values, its ratio is below 1
+            return
+        else:
+            joints = len(tracks["steps"]["rotations"])
     except (KeyError, TypeError) as e:
         raise JmocFormatError(path, offset, f"header is malformed ({e.__class__.__name__}: {e})") from None
     raw = _claimed_raw_bytes(meta["frames"], joints)

@@ -147,14 +147,14 @@ class Layout:
         components = sum(g.count * g.dim for g in self.groups)
         return self.model_joints * 3 + self.geodesics * self.active * 3 + components * samples
 
-    def flatten(self, mean_codes, geodesic_codes, track_codes) -> np.ndarray:
-        """One int64 stream from the model codes and per-track ``(coarse (n_L, 3), details)``,
-        details coarsest first (at least the kept levels)."""
+    def flatten(self, mean_codes, geodesic_codes, track_codes, dtype=np.int64) -> np.ndarray:
+        """One ``dtype`` stream from the model codes and per-track ``(coarse (n_L, 3), details)``,
+        details coarsest first (at least the kept levels); a raw store's values are floats."""
         streams = [np.asarray(mean_codes).reshape(-1), np.asarray(geodesic_codes).reshape(-1)]
         streams += [np.asarray(coarse).T.reshape(-1) for coarse, _ in track_codes]
         for level in range(self.levels - self.drop):
             streams += [np.asarray(details[level]).T.reshape(-1) for _, details in track_codes]
-        return np.concatenate([np.asarray(x, np.int64) for x in streams])
+        return np.concatenate([np.asarray(x, dtype) for x in streams])
 
     def unflatten(self, codes: np.ndarray):
         """The inverse of :meth:`flatten`: ``(mean (n, 3), geodesics (k, active, 3), tracks)``, each

@@ -1,0 +1,67 @@
+"""Short clips: the coded error-bounded file against the raw store (format version 5).
+
+    python benchmarks/raw_store.py
+
+For 1, 2, 4 and 8 frames of five clips (three skeletons of 22-43 joints, CMU and another
+studio) at 0.01, 0.1 and 1 cm: the bytes of the coded file (the raw store never tried), of the
+raw store, and what the encoder wrote (the smaller of the two that keeps the bound). Writes
+``benchmarks/results/raw_store.json`` and ``.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = Path(os.environ.get("JAXMOC_DATA", ROOT.parent / "shared" / "data" / "cmu"))
+RESULTS = ROOT / "benchmarks" / "results"
+CLIPS = ["bvh/131_02_max.bvh", "bvh/05_20_mb.bvh", "bvh/60_01_salsa_daz.bvh",
+         "noncmu/bandai_dataset-2_walk_elderly_004.bvh", "bvh/131_01_max.bvh"]
+FRAMES, BOUNDS = (1, 2, 4, 8), (0.01, 0.1, 1.0)
+
+
+def main():
+    import jaxmoc
+    from jaxmoc.codec import BoundedSettings, bounded, encode_bounded
+    from jaxmoc.codec.layout import split_motion
+    from jaxmoc.kinematics import reference_positions
+
+    jaxmoc.enable_compilation_cache()
+    rows = []
+    for name in CLIPS:
+        whole = jaxmoc.load(DATA / name)
+        for frames in FRAMES:
+            motion = whole.slice(0, frames)
+            split, reference = split_motion(motion), reference_positions(motion)
+            tracks = bounded._Tracks(motion, split.skeleton, split.animated, 0, "chordal")
+            raw_bytes = len(bounded._pack_raw(motion, split.skeleton, split.animated, tracks.raw_values(), 1.0, 0.0))
+            for bound in BOUNDS:
+                written = encode_bounded(motion, BoundedSettings(bound), reference=reference)
+                value_bytes, bounded.RAW_VALUE_BYTES = bounded.RAW_VALUE_BYTES, 10**9  # never tried
+                try:
+                    coded = encode_bounded(motion, BoundedSettings(bound), reference=reference)
+                finally:
+                    bounded.RAW_VALUE_BYTES = value_bytes
+                rows.append({"clip": name, "joints": motion.skeleton.num_joints, "frames": frames, "bound_cm": bound,
+                             "coded_bytes": len(coded.data), "raw_store_bytes": raw_bytes,
+                             "written_bytes": len(written.data), "stored_raw": written.raw,
+                             "measured_cm": written.measured_max_error_cm})
+                print(rows[-1], flush=True)
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / "raw_store.json").write_text(json.dumps(rows, indent=1))
+    raw = [r for r in rows if r["stored_raw"]]
+    lines = ["# Short clips: coded file against raw store", "",
+             f"{len(rows)} encodes ({len(CLIPS)} clips x frames {FRAMES} x bounds {BOUNDS} cm); "
+             f"{len(raw)} written as raw stores. Raw-store bytes include the header (with its error "
+             "bound) and the skeleton, as the coded file's do.", "",
+             "| clip | joints | frames | bound cm | coded B | raw store B | written B | stored raw |",
+             "|---|---:|---:|---:|---:|---:|---:|---|"]
+    lines += [f"| {r['clip']} | {r['joints']} | {r['frames']} | {r['bound_cm']:g} | {r['coded_bytes']} | "
+              f"{r['raw_store_bytes']} | {r['written_bytes']} | {'yes' if r['stored_raw'] else ''} |" for r in rows]
+    (RESULTS / "raw_store.md").write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()
