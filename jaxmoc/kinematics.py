@@ -37,7 +37,9 @@ class Kinematics(eqx.Module):
     def from_skeleton(cls, skeleton: Skeleton, dtype=jnp.float32) -> "Kinematics":
         """The skeleton's FK structure; ``dtype=np.float64`` keeps NumPy arrays, so that FK runs in
         NumPy at float64 (JAX computes in float32 unless x64 is enabled)."""
-        asarray = np.asarray if np.dtype(dtype) == np.float64 else jnp.asarray
+        # float32 in NumPy, placed with device_put (the same rounding; an eager JAX conversion, or
+        # jnp.asarray of a NumPy array, compiles a program a shape in every new process)
+        asarray = np.asarray if np.dtype(dtype) == np.float64 else (lambda x, d: jax.device_put(np.asarray(x, d)))
         return cls.from_tree(skeleton.parents, skeleton.end_site_parents, asarray(skeleton.offsets, dtype),
                              asarray(skeleton.end_sites, dtype))
 

@@ -184,7 +184,8 @@ class PoseModel(eqx.Module):
             raise InvalidMotionError(f"expected (T >= 1, n >= 1, 4) rotations, got {rotations.shape}")
         if not np.all(np.isfinite(rotations)):
             raise InvalidMotionError("rotations contain NaN or infinite values; clean the clip before fitting")
-        mean, vectors, values = fit_pga_padded(quat.normalize(rotations))
+        # sliced and summed in NumPy: run eagerly in JAX, each operation compiled in every new process
+        mean, vectors, values = (np.asarray(x) for x in fit_pga_padded(quat.normalize(rotations)))
         full = values.shape[0]
         if variance is not None:
             if not 0.0 < variance <= 1.0:
@@ -192,7 +193,7 @@ class PoseModel(eqx.Module):
             fraction = np.asarray(_explained(values))
             k = int(np.searchsorted(fraction, variance - 1e-7) + 1)
         k = full if k is None else max(1, min(int(k), full))
-        return cls(mean, vectors[:k], values[:k], jnp.sum(values), joints, form)
+        return cls(*jax.device_put([mean, vectors[:k], values[:k], values.sum(dtype=np.float32)]), joints, form)
 
     @classmethod
     def from_moments(cls, mean, moment, count: int, k: int, joints: tuple[int, ...], form: Form = "sum") -> "PoseModel":
@@ -282,8 +283,9 @@ class PoseModel(eqx.Module):
         xp = jnp if isinstance(self.geodesics, jax.core.Tracer) else np
         geodesics, variances = xp.asarray(self.geodesics), xp.asarray(self.variances)
         zeros = xp.zeros((extra,) + geodesics.shape[1:], geodesics.dtype)
-        return PoseModel(self.mean, jnp.asarray(xp.concatenate([geodesics, zeros])),
-                         jnp.asarray(xp.concatenate([variances, xp.zeros(extra, variances.dtype)])),
+        place = jnp.asarray if xp is jnp else jax.device_put  # jnp.asarray of NumPy compiles a program a shape
+        return PoseModel(self.mean, place(xp.concatenate([geodesics, zeros])),
+                         place(xp.concatenate([variances, xp.zeros(extra, variances.dtype)])),
                          self.total_variance, self.joints, self.form)
 
     def project(self, rotations: jax.Array, refine_steps: int = 0) -> jax.Array:

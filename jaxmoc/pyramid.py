@@ -528,6 +528,18 @@ def drop_finest(pyramid: Pyramid, count: int) -> Pyramid:
     return Pyramid(pyramid.coarse, details, pyramid.length, pyramid.space)
 
 
+def _eager_exp(rotvecs: np.ndarray) -> np.ndarray:
+    """JAX's float32 :func:`~jaxmoc.quaternions.exp` of NumPy rotation vectors ``(n, ..., 3)``,
+    run op by op as earlier versions decoded them (the IK that follows starts from these bits), on
+    rows padded to a power of two: JAX's eager elementwise operations give the same bits at any
+    shape, so a process compiles them once a bucket of lengths, not once a length."""
+    from .cache import length_bucket
+
+    n = rotvecs.shape[0]
+    padded = np.concatenate([rotvecs, np.zeros((length_bucket(n, 16) - n,) + rotvecs.shape[1:], rotvecs.dtype)])
+    return np.asarray(quat.exp(jax.device_put(padded)))[:n]
+
+
 def from_codes(
     coarse: jax.Array,
     detail_codes: tuple[jax.Array | None, ...],
@@ -555,7 +567,7 @@ def from_codes(
     if coarse_step is not None:
         coarse = xp.asarray(coarse, xp.float32) * coarse_step
         if space in ROTATION_SPACES:
-            coarse = quat.exp(jnp.asarray(coarse))
+            coarse = _eager_exp(coarse) if numpy else quat.exp(coarse)
     else:
         coarse = xp.asarray(coarse, xp.float32)
     details = []

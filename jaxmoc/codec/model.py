@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -53,8 +54,10 @@ def dequantize_model(codes: ModelCodes, joints: tuple[int, ...], form: str, mode
     geo = np.zeros((k, n, 3))
     geo[:, codes.active] = codes.geodesics.astype(np.float64) * model_step
     variances = np.asarray(codes.variances, np.float32)
-    return PoseModel(jnp.asarray(mean, jnp.float32), jnp.asarray(geo, jnp.float32), jnp.asarray(variances, jnp.float32),
-                     jnp.asarray(np.sum(variances), jnp.float32), tuple(joints), form)
+    # float32 in NumPy, placed with device_put (the same rounding; eager JAX conversions, and
+    # jnp.asarray of NumPy arrays, compile a program a shape in every new process)
+    arrays = [np.asarray(mean, np.float32), np.asarray(geo, np.float32), variances, np.sum(variances, dtype=np.float32)]
+    return PoseModel(*jax.device_put(arrays), tuple(joints), form)
 
 
 

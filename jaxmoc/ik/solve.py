@@ -341,9 +341,11 @@ SOLVE_DTYPE = np.float64
 
 
 def _in_solve_dtype(tree):
-    """``tree`` (a PoseModel, a Kinematics) with its float32 arrays in :data:`SOLVE_DTYPE`."""
-    return jax.tree.map(lambda a: jnp.asarray(a, SOLVE_DTYPE) if eqx.is_array(a) and a.dtype == jnp.float32 else a,
-                        tree)
+    """``tree`` (a PoseModel, a Kinematics; concrete) with its float32 arrays in :data:`SOLVE_DTYPE`,
+    converted in NumPy and placed with ``device_put`` (the same values; an eager JAX conversion, or
+    ``jnp.asarray`` of a NumPy array, compiles a program a shape in every new process)."""
+    return jax.tree.map(lambda a: jax.device_put(np.asarray(a, SOLVE_DTYPE)) if eqx.is_array(a) and a.dtype == jnp.float32
+                        else a, tree)
 
 
 def _solve_ik(model, kinematics, end_points, root_positions, root_rotations, targets, height, fixed_joints, options,
