@@ -103,8 +103,11 @@ def encode_motion(motion: Motion, settings: CodecSettings | None = None, *, fixe
         return candidates[0]  # the PGA/IK search cannot make a smaller file than the one in hand
     if representation == "pga" or (representation == "auto" and _pga_can_meet(motion, settings, max_error_cm, shared_model)):
         try:
+            # a k whose smallest PGA/IK file is no smaller than the file in hand is not probed
+            in_hand = min((len(c.data) - c.shared_bytes for c in candidates), default=None)
             pga = choose_settings(motion, target_distortion, max_end_joint_error_cm, settings, fixed=set(fixed),
-                                  max_error_cm=max_error_cm, on_trial=follow("pga"), shared_model=shared_model).encoded
+                                  max_error_cm=max_error_cm, on_trial=follow("pga"), shared_model=shared_model,
+                                  bytes_to_beat=in_hand).encoded
             if max_error_cm is None or _keeps_bound(motion, pga.data, max_error_cm):
                 candidates.append(pga)
         except JaxmocError as e:

@@ -17,7 +17,10 @@ Search, measured on real decodes (DESIGN.md §4 distortion, end-joint max error 
    trajectory steps (centimetres and degrees together) for the coarsest that still meets the
    target (:class:`ScaleSearch`: a model of the error against the steps, fitted to the trials,
    picks each next scale; a bisection where it cannot). A trial whose file is no smaller than
-   the best so far is not decoded: it cannot win, and the search moves to coarser steps;
+   the best so far is not decoded: it cannot win, and the search moves to coarser steps. A ``k``
+   whose smallest file (the corner of its search space) is no smaller than a file already in
+   hand (``bytes_to_beat``: the error-bounded one, under ``auto``) is not probed, nor any larger
+   ``k`` of its end-joint set;
 3. the smallest encoding found wins; it is always one whose real decode met the targets.
 
 Fields named in ``fixed`` keep the base settings' values. Each trial is one encode and, mostly,
@@ -76,14 +79,17 @@ class RateResult:
 def choose_settings(motion: Motion, target_distortion: float | None, max_end_joint_error_cm: float | None = None,
                     base: CodecSettings = CodecSettings(), fixed: set[str] = frozenset(), bisection_steps: int = 4,
                     *, max_error_cm: float | None = None, on_trial: OnTrial | None = None,
-                    shared_model: PoseModel | None = None) -> RateResult:
+                    shared_model: PoseModel | None = None, bytes_to_beat: int | None = None) -> RateResult:
     """Search PGA/IK settings for the smallest file meeting the targets on this clip (see module doc).
 
     Targets: the distortion, the largest end-joint error, and the largest error over every joint
     and End Site (``max_error_cm``), each measured on the real decode. ``on_trial(trial, planned)``
     is called after each trial (see :data:`OnTrial`). With ``shared_model`` (a library's, see
     :func:`jaxmoc.codec.encode`), every trial uses it, ``k`` up to its own, and files are compared
-    by their bytes less the shared model's.
+    by their bytes less the shared model's. ``bytes_to_beat``: the size of a file already in hand
+    (the other representation's): a ``k`` whose smallest file (the corner of its search space,
+    encoded without a decode) is no smaller is not probed, nor any larger ``k`` of its end-joint
+    set; every trial made is decoded as without it, so the search lands where it would.
     """
     if target_distortion is None and max_end_joint_error_cm is None and max_error_cm is None:
         raise ValueError("give target_distortion, max_end_joint_error_cm and/or max_error_cm")
@@ -93,15 +99,20 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
     fits: dict = {}
     cm = motion.skeleton.cm_per_unit
 
-    def trial(settings: CodecSettings, skip_if_not_smaller: bool = False) -> dict:
-        """Encode, and decode unless ``skip_if_not_smaller`` and the file is no smaller than the
-        best so far (it cannot win, whatever its decode). The record's ``margin`` is the largest
-        of measured / target over the targets (<= 1 meets them), None when not decoded."""
+    def encoded(settings: CodecSettings) -> Encoded:
+        """``settings`` encoded with the clip's full pose model, fitted once per form."""
         enc = encode(motion, settings, positions=positions, full_model=fits.get(("model", settings.form)),
                      shared_model=shared_model)
         if shared_model is None and ("model", settings.form) not in fits:
             split_joints = enc.model.joints
             fits[("model", settings.form)] = PoseModel.fit(motion, k=None, form=settings.form, joints=split_joints)
+        return enc
+
+    def trial(settings: CodecSettings, skip_if_not_smaller: bool = False) -> dict:
+        """Encode, and decode unless ``skip_if_not_smaller`` and the file is no smaller than the
+        best so far (it cannot win, whatever its decode). The record's ``margin`` is the largest
+        of measured / target over the targets (<= 1 meets them), None when not decoded."""
+        enc = encoded(settings)
         size = len(enc.data) - enc.shared_bytes  # what the file costs where its model is shared
         record = {"index": len(trials) + 1, "representation": "pga", "settings": settings, "bytes": size,
                   "decoded": False, "distortion": None, "end_max_cm": None, "max_cm": None, "margin": None, "ok": None}
@@ -126,6 +137,12 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
 
     best: tuple | None = None  # (bytes, encoded, distortion, end max cm) of the smallest file that met the targets
 
+    def corner_bytes(k: int, preset: str) -> int:
+        """The bytes of the smallest file the search could write with ``k`` geodesics and the
+        ``preset`` end joints (see :func:`smallest_pga_bytes`), encoded without a decode."""
+        enc = encoded(_corner(base, fixed, k, preset))
+        return len(enc.data) - enc.shared_bytes
+
     def margin(d, end_max, all_max) -> float:
         """The largest of measured / target over the targets given: the targets are met at <= 1."""
         return max(value / target for value, target in ((d, target_distortion), (end_max, max_end_joint_error_cm),
@@ -149,6 +166,8 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
         preset_ks = [k for k in k_list if k <= constraints] or k_list[:1]
         feasible_k, fine, previous = [], None, None  # margins of the last two k probes, at fine steps
         for i, k in enumerate(preset_ks):
+            if bytes_to_beat is not None and corner_bytes(k, preset) >= bytes_to_beat:
+                break  # no file of this k, of a larger one, or of these end joints can beat the one in hand
             settings = dataclasses.replace(base, geodesics=k, end_joints=preset,
                                            **{f: v for f, v in FINE.items() if f not in fixed})
             record = trial(settings)
@@ -177,6 +196,8 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
                 report(record, more + (len(combos) - n - 1) * bisection_steps)
             slope = search.slope
     if best is None:
+        if not any(t["decoded"] for t in trials):
+            raise JaxmocError(f"no PGA/IK file could be smaller than the {bytes_to_beat} bytes in hand")
         raise JaxmocError(
             f"no PGA/IK settings tried reach distortion {target_distortion} / end-joint error {max_end_joint_error_cm} cm"
             f" / error {max_error_cm} cm on this clip "
@@ -197,12 +218,18 @@ def smallest_pga_bytes(motion: Motion, base: CodecSettings = CodecSettings(), fi
     joints = split_motion(motion).model_joints
     if not joints:
         return None
-    corner = {"geodesics": min(K_CANDIDATES[0], 3 * len(joints)), "drop_levels": max(DROP_CANDIDATES),
-              "end_joints": "merged", **{f: getattr(CodecSettings(), f) * ScaleSearch.HIGH for f in STEP_FIELDS}}
     try:
-        return len(encode(motion, dataclasses.replace(base, **{f: v for f, v in corner.items() if f not in fixed})).data)
+        return len(encode(motion, _corner(base, fixed, min(K_CANDIDATES[0], 3 * len(joints)), "merged")).data)
     except JaxmocError:
         return None
+
+
+def _corner(base: CodecSettings, fixed: set[str], geodesics: int, end_joints: str) -> CodecSettings:
+    """``base`` at the corner of the search space for ``geodesics`` and ``end_joints``: the most
+    dropped levels, steps at the scale search's coarsest (the fields in ``fixed`` as ``base`` has them)."""
+    corner = {"geodesics": geodesics, "drop_levels": max(DROP_CANDIDATES), "end_joints": end_joints,
+              **{f: getattr(CodecSettings(), f) * ScaleSearch.HIGH for f in STEP_FIELDS}}
+    return dataclasses.replace(base, **{f: v for f, v in corner.items() if f not in fixed})
 
 
 class ScaleSearch:

@@ -43,15 +43,35 @@ def test_a_target_runs_rate_control_with_the_fields_given_kept(walk, monkeypatch
 
     calls = []
 
-    def choose_settings(motion, target, end_bound, settings, fixed, max_error_cm=None, on_trial=None, shared_model=None):
-        calls.append((target, end_bound, settings.geodesics, settings.drop_levels, set(fixed), max_error_cm, shared_model))
+    def choose_settings(motion, target, end_bound, settings, fixed, max_error_cm=None, on_trial=None, shared_model=None,
+                        bytes_to_beat=None):
+        calls.append((target, end_bound, settings.geodesics, settings.drop_levels, set(fixed), max_error_cm, shared_model,
+                      bytes_to_beat))
         return types.SimpleNamespace(encoded=types.SimpleNamespace(data=b"pga", representation="pga", shared_bytes=0),
                                      trials=[])
 
     monkeypatch.setattr(jaxmoc.api, "choose_settings", choose_settings)
     data = jaxmoc.compress(walk, SETTINGS, target_distortion=12.0, geodesics=10, drop_levels=2, representation="pga")
     assert data == b"pga"
-    assert calls == [(12.0, None, 10, 2, {"geodesics", "drop_levels"}, None, None)]
+    assert calls == [(12.0, None, 10, 2, {"geodesics", "drop_levels"}, None, None, None)]  # no file in hand
+
+
+def test_under_auto_the_pga_search_knows_the_error_bounded_file_in_hand(walk, monkeypatch):
+    """The PGA/IK search is told the error-bounded file's bytes (it skips the ``k`` that cannot beat them)."""
+    import types
+
+    calls = []
+    bounded = types.SimpleNamespace(data=b"b" * 700, representation="bounded", shared_bytes=0)
+    monkeypatch.setattr(jaxmoc.api, "choose_bound", lambda *a, **k: types.SimpleNamespace(encoded=bounded))
+    monkeypatch.setattr(jaxmoc.api, "_pga_could_be_smaller", lambda *a: True)
+
+    def choose_settings(*args, bytes_to_beat=None, **kwargs):
+        calls.append(bytes_to_beat)
+        return types.SimpleNamespace(encoded=types.SimpleNamespace(data=b"p" * 800, representation="pga", shared_bytes=0))
+
+    monkeypatch.setattr(jaxmoc.api, "choose_settings", choose_settings)
+    assert jaxmoc.api.encode_motion(walk, SETTINGS, target_distortion=12.0) is bounded  # the smaller file
+    assert calls == [700]
 
 
 def test_evaluate_reports_the_round_trip(walk):

@@ -483,17 +483,10 @@ def test_a_joint_whose_steps_reach_half_turns_still_keeps_the_bound(tmp_path):
 def raw_store(load_data):
     """One frame of a MotionBuilder BVH (many joints at rest: its values compress below its
     per-joint steps and codes) at 1 cm: ``(motion, reference, raw encoding, coded encoding)``."""
-    from jaxmoc.codec import bounded
-
     m = load_data("bvh/05_20_mb.bvh").slice(0, 1)
     ref = reference_positions(m)
     raw = encode_bounded(m, BoundedSettings(1.0), reference=ref)
-    value_bytes = bounded.RAW_VALUE_BYTES
-    bounded.RAW_VALUE_BYTES = 10**9  # the raw store never tried: the coded file
-    try:
-        coded = encode_bounded(m, BoundedSettings(1.0), reference=ref)
-    finally:
-        bounded.RAW_VALUE_BYTES = value_bytes
+    coded = encode_bounded(m, BoundedSettings(1.0, raw_store=False), reference=ref)
     return m, ref, raw, coded
 
 
@@ -515,26 +508,39 @@ def test_a_clip_whose_codes_cost_more_than_its_values_is_stored_raw(raw_store):
     assert np.abs(batch["positions"][0] - ref).max() * cm <= 1e-4
 
 
-def test_a_raw_store_of_many_frames_decodes_in_windows_and_batches():
-    """A raw store as the encoder writes it (of 40 frames, which it would code): windows, whole
-    clips and batches decode its values, as the decoder's programs do for any error-bounded file."""
+def _walk_raw_store(frames: int) -> tuple:
+    """A raw store of the walk's first ``frames`` as the encoder writes one (whatever its size
+    against the coded file's): ``(motion, bytes)``."""
     from jaxmoc.codec.bounded import _Tracks, _pack_raw
     from jaxmoc.codec.layout import split_motion
 
-    walk = jaxmoc.load(jaxmoc.sample_path("walk")).slice(0, 40)
+    walk = jaxmoc.load(jaxmoc.sample_path("walk")).slice(0, frames)
     split = split_motion(walk)
     tracks = _Tracks(walk, split.skeleton, split.animated, 0, "chordal")
-    data = _pack_raw(walk, split.skeleton, split.animated, tracks.raw_values(), 1.0, 0.0)
+    return walk, _pack_raw(walk, split.skeleton, split.animated, tracks.raw_values(), 1.0, 0.0)
+
+
+def test_a_raw_store_of_many_frames_decodes_in_windows_and_batches():
+    """A raw store of 40 frames (which the encoder would code): windows, whole clips and batches
+    decode its values, by the programs that decode the coded files of its skeleton."""
+    from jaxmoc.codec.programs import TrackStore
+
+    walk, data = _walk_raw_store(40)
     ref, cm = reference_positions(walk), walk.skeleton.cm_per_unit
     whole = jaxmoc.decompress(data)
     assert worst_error_cm(reference_positions(whole), ref, cm) <= 1e-4
     window = jaxmoc.decompress(data, frames=(7, 30))
-    _same_rotations(window.rotations, whole.rotations[7:30])
+    assert np.array_equal(window.rotations, whole.rotations[7:30])
     rows = jaxmoc.decode_batch([data, data], starts=[3, 20], length=16)
     _same_rotations(rows["rotations"][0], whole.rotations[3:19])
     _same_rotations(rows["rotations"][1], whole.rotations[20:36])
     clip = jaxmoc.decode_batch([data])
     _same_rotations(clip["rotations"][0], whole.rotations)
+    # one store with a coded file of the walk of no pyramid level (4 frames): the same structure,
+    # so the same programs
+    coded = encode_bounded(walk.slice(0, 4), BoundedSettings(5.0, raw_store=False)).data
+    stored = [read_bounded(*read_sections(d)) for d in (data, coded)]
+    assert len(TrackStore.group(stored)) == 1
 
 
 def _raw_corrupt_cases(data):
@@ -557,18 +563,29 @@ def _raw_corrupt_cases(data):
         "a value that is not finite": (forged(code=bytes(nan)), "not finite or out of range"),
         "a value out of range": (forged(code=bytes(huge)), "not finite or out of range"),
         "more frames than values": (forged(lambda m: m.update(frames=m["frames"] * 4)), "not the"),
-        "pyramid levels": (forged(lambda m: m["tracks"].update(levels=1)), "levels"),
+        "ten million frames": (forged(lambda m: m.update(frames=10**7)), "cannot fit"),
+        "pyramid levels": (forged(lambda m: m["tracks"].update(levels=1)), "raw store has pyramid levels"),
         "steps beside the values": (forged(lambda m: m["tracks"].update(steps={"root": 0.1})), "steps"),
+        "a rotation space": (forged(lambda m: m["tracks"].update(rotation_space="chordal")), "rotation space"),
         "unknown values": (forged(lambda m: m["tracks"].update(values="float16")), "unknown track values"),
+        "null values": (forged(lambda m: m["tracks"].update(values=None)), "unknown track values"),
         "a version-4 header storing values": (forged(version=4), "version-4 header stores float32"),
     }
 
 
-@pytest.mark.parametrize("case", ["values cut short", "a value that is not finite", "a value out of range",
-                                  "more frames than values", "pyramid levels", "steps beside the values",
-                                  "unknown values", "a version-4 header storing values"])
-def test_corrupt_raw_stores_are_refused_in_one_line(raw_store, case):
-    data, message = _raw_corrupt_cases(raw_store[2].data)[case]
+RAW_CORRUPT = ["values cut short", "a value that is not finite", "a value out of range", "more frames than values",
+               "ten million frames", "pyramid levels", "steps beside the values", "a rotation space", "unknown values",
+               "null values", "a version-4 header storing values"]
+
+
+@pytest.fixture(scope="module")
+def walk_raw_store():
+    return _walk_raw_store(2)[1]
+
+
+@pytest.mark.parametrize("case", RAW_CORRUPT)
+def test_corrupt_raw_stores_are_refused_in_one_line(walk_raw_store, case):
+    data, message = _raw_corrupt_cases(walk_raw_store)[case]
     with pytest.raises(JmocFormatError, match=message) as info:
         decode(data)
     assert "\n" not in str(info.value)

@@ -266,3 +266,14 @@ def test_the_chordal_space_codes_its_coarse_levels_in_the_tangent_space():
     top = Pyramid(chordal.coarse, chordal.details[:coarse_levels], level_sizes(300, 7)[CHORDAL_LEVELS], "chordal")
     level4 = synthesize(top, finest=CHORDAL_LEVELS)
     np.testing.assert_allclose(level4, quat.make_continuous(q)[:: 2**CHORDAL_LEVELS], atol=1e-12)
+
+
+@pytest.mark.parametrize("rows", [1, 5, 17, 100])
+def test_the_decoders_eager_exp_is_the_same_bits_padded(rows):
+    """The PGA/IK decoder's coarse quaternions: JAX's eager float32 exp on rows padded to a power
+    of two gives the bits of the exp on the rows alone (what earlier versions decoded from)."""
+    from jaxmoc.pyramid import _eager_exp
+
+    rng = np.random.default_rng(rows)
+    v = (rng.standard_normal((rows, 3)) * rng.choice([1e-6, 1e-2, 1.0, 3.0], size=(rows, 1))).astype(np.float32)
+    assert np.array_equal(_eager_exp(v), np.asarray(quat.exp(jnp.asarray(v))))

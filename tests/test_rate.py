@@ -162,6 +162,26 @@ def test_no_trial_of_the_search_is_smaller_than_its_smallest_file(walk, chosen):
     assert smallest is not None and all(t["bytes"] >= smallest for t in chosen.trials)
 
 
+def test_a_file_in_hand_that_the_search_could_beat_leaves_the_search_as_it_was(walk, chosen):
+    """``bytes_to_beat`` (what ``auto`` passes: the error-bounded file's bytes) only skips ``k``
+    probes that cannot win: where the corner of the search space is smaller than the file in hand,
+    the search makes the same trials, decodes the same ones and lands on the same file."""
+    from jaxmoc.rate import smallest_pga_bytes
+
+    in_hand = len(chosen.encoded.data)
+    assert smallest_pga_bytes(walk, CodecSettings(geodesics=12, ik=IK), FIXED) < in_hand
+    again = choose_settings(walk, 12.0, None, CodecSettings(geodesics=12, ik=IK), fixed=FIXED, bytes_to_beat=in_hand)
+    assert [(t["bytes"], t["decoded"]) for t in again.trials] == [(t["bytes"], t["decoded"]) for t in chosen.trials]
+    assert again.encoded.data == chosen.encoded.data
+
+
+def test_no_probe_is_decoded_where_no_file_of_the_search_can_beat_the_one_in_hand(walk):
+    """Where the corner of the search space for the first ``k`` (and so every larger one, and every
+    larger end-joint set) is no smaller than the file in hand, nothing is decoded at all."""
+    with pytest.raises(JaxmocError, match="no PGA/IK file could be smaller than the 1 bytes in hand"):
+        choose_settings(walk, 12.0, None, CodecSettings(geodesics=12, ik=IK), fixed=FIXED, bytes_to_beat=1)
+
+
 def test_a_short_clip_skips_a_pga_search_that_cannot_win(walk):
     """100 frames at 1 cm: the pose model alone outweighs the error-bounded file, so no PGA/IK
     trial is run (nor its probe decoded) and the error-bounded file is the answer."""

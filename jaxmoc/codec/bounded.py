@@ -55,7 +55,8 @@ from .layout import Layout, default_levels, split_motion
 __all__ = ["BoundedSettings", "BoundedEncoded", "lever_arms", "analytic_steps", "encode_bounded", "read_bounded",
            "decode_bounded", "max_error_cm", "REPRESENTATION"]
 
-#: The header's ``representation`` of these files (format version 4, or 2 before the chordal space).
+#: The header's ``representation`` of these files (format version 4, or 2 before the chordal space;
+#: 5 for a raw store).
 REPRESENTATION = "bounded"
 #: How far another machine's float32 decode may move a point (cm): the encoder keeps every point
 #: this much inside the bound, so the promise holds for a decode on another device or chunking.
@@ -65,6 +66,14 @@ MAX_TIGHTENING = 30
 #: ``tracks.values`` of a raw store (format version 5): the tracks' samples as float32, no codes.
 RAW_VALUES = "float32"
 RAW_VALUE_BYTES = 4
+#: A raw store has no pyramid level, so no prediction: it is decoded as a chordal file of no level
+#: (by the window programs the coded files of its skeleton use, not a second set).
+RAW_SPACE = "chordal"
+#: A raw store is built where its values take at most this many times the coded file's bytes:
+#: compressed, the raw stores of benchmarks/raw_store.py kept 15-100 % of their values' bytes
+#: (joints at rest compress best), and beyond this it could not win (building it compresses and
+#: decodes every value, 0.1 s or more for a long clip).
+RAW_TRY_FACTOR = 8
 #: Passes, per level, that re-round codes at frames a coarser level's rounding put over the bound.
 MAX_REPAIRS = 3
 
@@ -90,6 +99,8 @@ class BoundedSettings:
         rotation_space: how rotation tracks are predicted and their details coded (see
             :mod:`jaxmoc.pyramid`): ``"chordal"`` (format version 4; the decoder needs no
             trigonometry) or ``"quaternion"`` (the tangent-space predictor of format version 2).
+        raw_store: write a raw store (format version 5: the tracks' float32 values) where it is
+            smaller than the coded file, as for clips of a frame or two.
     """
 
     max_error_cm: float
@@ -101,6 +112,7 @@ class BoundedSettings:
     rounding_passes: tuple[float, ...] = (0.8, 0.9, 1.0, 1.0)
     rounding_depths: tuple[int, ...] = (2, 3, 4)
     rotation_space: str = "chordal"
+    raw_store: bool = True
 
     def __post_init__(self):
         if not (isinstance(self.max_error_cm, (int, float)) and math.isfinite(self.max_error_cm)
@@ -484,8 +496,8 @@ class BoundedEncoded:
     """The result of :func:`encode_bounded`: the bytes and what the closed loop measured.
 
     Attributes:
-        data: the ``.jmoc`` bytes (format version 4, or 2 for the ``"quaternion"`` rotation space;
-            representation ``"bounded"``).
+        data: the ``.jmoc`` bytes (format version 4, or 2 for the ``"quaternion"`` rotation space,
+            or 5 for a raw store; representation ``"bounded"``).
         settings: the settings used.
         measured_max_error_cm: the decoder's largest error over every point and frame (float64 FK).
         scale: the root position's final step over its analytic step (the global factor, before
@@ -641,9 +653,9 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
         raise _precision_error(settings, reference, s.cm_per_unit)
     data, steps, measured = checked
     # 5. a clip so short that its float32 values take fewer bytes than its codes is stored raw
-    # (checked like any file); past twice the coded file's bytes their compression never got there
+    # (checked like any file), tried where the values' bytes could compress below the coded file's
     raw = False
-    if RAW_VALUE_BYTES * 3 * len(tracks.samples) * frames <= 2 * len(data):
+    if settings.raw_store and RAW_VALUE_BYTES * 3 * len(tracks.samples) * frames <= RAW_TRY_FACTOR * len(data):
         values = tracks.raw_values()
         raw_error = max_error_cm(reference, decode_bounded(_pack_raw(motion, skeleton, split.animated, values,
                                                                      settings.max_error_cm, 0.0)))
@@ -766,7 +778,7 @@ def _pack(motion: Motion, skeleton: Skeleton, animated, levels: int, steps: np.n
 def _pack_raw(motion: Motion, skeleton: Skeleton, animated, values: list, bound_cm: float, measured_cm: float) -> bytes:
     """A raw store (format version 5): every track's ``values`` (:meth:`_Tracks.raw_values`) as
     little-endian float32 in the file's track order, no pyramid and no steps."""
-    layout = Layout.bounded(motion.num_frames, 0, skeleton.num_joints, len(animated))
+    layout = Layout.bounded(motion.num_frames, 0, skeleton.num_joints, len(animated), RAW_SPACE)
     flat = layout.flatten(np.zeros(0), np.zeros(0), [(v, ()) for v in values], dtype=np.float64)
     meta = _meta(motion, skeleton, animated, bound_cm, measured_cm, {"levels": 0, "values": RAW_VALUES})
     return _file(meta, skeleton, flat.astype("<f4").tobytes(), 5, motion.num_frames)
@@ -799,8 +811,8 @@ def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
     try:
         frames, tracks = int(meta["frames"]), meta["tracks"]
         levels, animated = tracks["levels"], tuple(tracks["animated"])
-        values = tracks.get("values")  # absent: codes; a raw store's float32 values
-        if values is None:
+        raw = "values" in tracks  # a raw store's float32 values (absent: codes)
+        if not raw:
             root_step = float(tracks["steps"]["root"])
             rotation_steps = np.asarray(tracks["steps"]["rotations"], np.float64)
             translation_steps = np.asarray(tracks["steps"]["translations"], np.float64)
@@ -810,7 +822,7 @@ def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
         bound, measured = meta["bound_cm"], meta["encoder_max_error_cm"]
     except (ValueError, KeyError, TypeError, OverflowError, AttributeError) as e:
         raise JmocFormatError(path, meta_offset, f"header is malformed ({e.__class__.__name__}: {e})") from None
-    require(values in (None, RAW_VALUES), path, meta_offset, f"unknown track values {values!r}")
+    require(not raw or tracks["values"] == RAW_VALUES, path, meta_offset, f"unknown track values {tracks.get('values')!r}")
     require(1 <= frames <= LIMITS["frames"], path, meta_offset, f"absurd frame count {frames}")
     require(type(levels) is int and 0 <= levels <= min(LIMITS["levels"], max_levels(frames)), path, meta_offset,
             "bad pyramid levels")
@@ -824,8 +836,9 @@ def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
     require(all(type(a) is int and 0 < a < j for a in animated) and list(animated) == sorted(set(animated))
             and (with_translations or not animated), path, meta_offset,
             "animated joints out of range, repeated or out of order (joint 0, the root, is never among them)")
-    if values is not None:
-        require(levels == 0 and "steps" not in tracks, path, meta_offset, "a raw store has pyramid levels or steps")
+    if raw:
+        require(levels == 0 and "steps" not in tracks and "rotation_space" not in tracks, path, meta_offset,
+                "a raw store has pyramid levels, steps or a rotation space")
         return _read_raw(sections, meta, skeleton, frame_time, animated, with_translations, path)
     every = np.concatenate([[root_step], rotation_steps.reshape(-1), translation_steps.reshape(-1)])
     require(rotation_steps.shape == (j,) and translation_steps.shape == (len(animated),), path, meta_offset,
@@ -855,7 +868,7 @@ def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
 def _read_raw(sections: dict, meta: dict, skeleton: Skeleton, frame_time: float, animated, with_translations: bool,
               path) -> BoundedStored:
     """:func:`read_bounded` of a raw store: its float32 values are the coarsest (only) level."""
-    layout = Layout.bounded(int(meta["frames"]), 0, skeleton.num_joints, len(animated))
+    layout = Layout.bounded(int(meta["frames"]), 0, skeleton.num_joints, len(animated), RAW_SPACE)
     code_raw, code_offset = sections[b"CODE"]
     expected = layout.count()
     require(len(code_raw) == RAW_VALUE_BYTES * expected, path, code_offset,

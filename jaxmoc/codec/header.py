@@ -122,8 +122,12 @@ def read_meta(sections: dict, path, version: int = 1, file_bytes: int | None = N
     if representation == "bounded" and isinstance(tracks := meta.get("tracks"), dict):
         if "rotation_space" in tracks:
             require(version >= 4, path, offset, f"a version-{version} header names a rotation space")
-        if "values" in tracks:
+        if "values" in tracks:  # a raw store (jaxmoc.codec.bounded)
             require(version >= 5, path, offset, f"a version-{version} header stores float32 values")
+            require(tracks["values"] == "float32", path, offset, f"unknown track values {tracks['values']!r}")
+            # its CODE section holds every value as it is: 12 bytes a frame for the root alone
+            require(12 * frames <= len(sections[b"CODE"][0]), path, offset,
+                    f"{frames} frames of float32 values cannot fit in {len(sections[b'CODE'][0])} bytes")
     if representation == "pga":
         if isinstance(model := meta.get("model"), dict) and model.get("shared"):
             _merge_model_section(meta, sections, path, offset, version)
@@ -151,7 +155,7 @@ def _check_ratio(meta: dict, file_bytes: int, path, offset: int) -> None:
         tracks = meta["tracks"]
         if meta["representation"] == "pga":
             joints = len(meta["model"]["joints"]) + len(tracks["chain"])
-        elif "values" in tracks:  # a raw store: its CODE section holds its values, its ratio is below 1
+        elif "values" in tracks:  # a raw store: its values, checked against its CODE section (read_meta)
             return
         else:
             joints = len(tracks["steps"]["rotations"])
