@@ -267,18 +267,22 @@ def _atan2_float32(y: jax.Array, x: jax.Array) -> jax.Array:
     return jnp.where(swap, 1.57079632679 - angle, angle)
 
 
+#: Entry ``[r][c]`` of the rotation matrix of ``(w, x, y, z)``.
+_MATRIX_ENTRIES = (
+    (lambda w, x, y, z: 1 - 2 * (y * y + z * z), lambda w, x, y, z: 2 * (x * y - w * z),
+     lambda w, x, y, z: 2 * (x * z + w * y)),
+    (lambda w, x, y, z: 2 * (x * y + w * z), lambda w, x, y, z: 1 - 2 * (x * x + z * z),
+     lambda w, x, y, z: 2 * (y * z - w * x)),
+    (lambda w, x, y, z: 2 * (x * z - w * y), lambda w, x, y, z: 2 * (y * z + w * x),
+     lambda w, x, y, z: 1 - 2 * (x * x + y * y)),
+)
+
+
 def to_matrix(q: jax.Array) -> jax.Array:
     """Unit quaternions ``(..., 4)`` to rotation matrices ``(..., 3, 3)``."""
     xp = array_namespace(q)
-    w, x, y, z = xp.moveaxis(q, -1, 0)
-    return xp.stack(
-        [
-            xp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            xp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            xp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        axis=-2,
-    )
+    parts = tuple(xp.moveaxis(q, -1, 0))
+    return xp.stack([xp.stack([entry(*parts) for entry in row], -1) for row in _MATRIX_ENTRIES], axis=-2)
 
 
 def from_matrix(m: jax.Array) -> jax.Array:
@@ -345,15 +349,20 @@ def to_euler(q: jax.Array, order: str, degrees: bool = False) -> jax.Array:
     # R = R_i(a) R_j(b) R_k(c). With sign = parity of (i, j, k):
     # R[i, k] = sign * sin(b); the rest follow from the standard decomposition.
     sign = 1.0 if (j - i) % 3 == 1 else -1.0
-    r = to_matrix(q)
-    sin_b = xp.clip(sign * r[..., i, k], -1.0, 1.0)
+    # the seven entries used, each as to_matrix computes it (the same bits, without the other two)
+    parts = tuple(xp.moveaxis(q, -1, 0))
+
+    def r(row: int, column: int):
+        return _MATRIX_ENTRIES[row][column](*parts)
+
+    sin_b = xp.clip(sign * r(i, k), -1.0, 1.0)
     b = xp.arcsin(sin_b)
     cos_b = xp.sqrt(xp.maximum(1.0 - sin_b * sin_b, 0.0))
     locked = cos_b < 1e-6
-    a = xp.arctan2(-sign * r[..., j, k], r[..., k, k])
-    c = xp.arctan2(-sign * r[..., i, j], r[..., i, i])
+    a = xp.arctan2(-sign * r(j, k), r(k, k))
+    c = xp.arctan2(-sign * r(i, j), r(i, i))
     # Gimbal lock: only a + c (or a - c) is defined; put it all in a.
-    a_locked = xp.arctan2(sign * r[..., k, j], r[..., j, j])
+    a_locked = xp.arctan2(sign * r(k, j), r(j, j))
     a = xp.where(locked, a_locked, a)
     c = xp.where(locked, 0.0, c)
     out = xp.stack([a, b, c], axis=-1)
@@ -442,7 +451,7 @@ def euler_track(q: np.ndarray, axes: str) -> np.ndarray:
     best = np.argmin(np.sum(wrapped**2, axis=-1), axis=0)  # (C before, T - 1): the choice given the last
     chosen = np.zeros(len(angles), np.int64)
     previous = 0
-    for i, row in enumerate(best.T.tolist(), start=1):
+    for i, row in enumerate(best.T.tolist() if len(candidates) > 1 else (), start=1):  # one candidate: all 0
         previous = row[previous]
         chosen[i] = previous
     picked = stacked[chosen, np.arange(len(angles))]
