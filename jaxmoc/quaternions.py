@@ -349,11 +349,16 @@ def to_euler(q: jax.Array, order: str, degrees: bool = False) -> jax.Array:
     # R = R_i(a) R_j(b) R_k(c). With sign = parity of (i, j, k):
     # R[i, k] = sign * sin(b); the rest follow from the standard decomposition.
     sign = 1.0 if (j - i) % 3 == 1 else -1.0
-    # the seven entries used, each as to_matrix computes it (the same bits, without the other two)
-    parts = tuple(xp.moveaxis(q, -1, 0))
+    if xp is np:  # the seven entries used, each as to_matrix computes it (the same bits, without the other two)
+        parts = tuple(np.moveaxis(q, -1, 0))
 
-    def r(row: int, column: int):
-        return _MATRIX_ENTRIES[row][column](*parts)
+        def r(row: int, column: int):
+            return _MATRIX_ENTRIES[row][column](*parts)
+    else:  # JAX: from the whole matrix, as jitted decoders have always computed it (XLA fuses it its own way)
+        matrix = to_matrix(q)
+
+        def r(row: int, column: int):
+            return matrix[..., row, column]
 
     sin_b = xp.clip(sign * r(i, k), -1.0, 1.0)
     b = xp.arcsin(sin_b)

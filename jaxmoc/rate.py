@@ -19,8 +19,9 @@ Search, measured on real decodes (DESIGN.md §4 distortion, end-joint max error 
    picks each next scale; a bisection where it cannot). A trial whose file is no smaller than
    the best so far is not decoded: it cannot win, and the search moves to coarser steps. A ``k``
    whose smallest file (the corner of its search space) is no smaller than a file already in
-   hand (``bytes_to_beat``: the error-bounded one, under ``auto``) is not probed, nor any larger
-   ``k`` of its end-joint set;
+   hand (``bytes_to_beat``: the error-bounded one, under ``auto``) is neither probed nor searched,
+   nor any larger ``k`` of its end-joint set (nor, then, a larger end-joint set in its place): what
+   is left out could not have beaten that file;
 3. the smallest encoding found wins; it is always one whose real decode met the targets.
 
 Fields named in ``fixed`` keep the base settings' values. Each trial is one encode and, mostly,
@@ -88,8 +89,10 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
     :func:`jaxmoc.codec.encode`), every trial uses it, ``k`` up to its own, and files are compared
     by their bytes less the shared model's. ``bytes_to_beat``: the size of a file already in hand
     (the other representation's): a ``k`` whose smallest file (the corner of its search space,
-    encoded without a decode) is no smaller is not probed, nor any larger ``k`` of its end-joint
-    set; every trial made is decoded as without it, so the search lands where it would.
+    encoded without a decode) is no smaller is neither probed nor searched, nor any larger ``k``
+    of its end-joint set. What is left out could not have beaten that file; every trial made is
+    decoded as without it (a later end-joint set's search starts without the slope that a search
+    left out would have fitted, so it can take another path).
     """
     if target_distortion is None and max_end_joint_error_cm is None and max_error_cm is None:
         raise ValueError("give target_distortion, max_end_joint_error_cm and/or max_error_cm")
@@ -137,11 +140,21 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
 
     best: tuple | None = None  # (bytes, encoded, distortion, end max cm) of the smallest file that met the targets
 
-    def corner_bytes(k: int, preset: str) -> int:
-        """The bytes of the smallest file the search could write with ``k`` geodesics and the
-        ``preset`` end joints (see :func:`smallest_pga_bytes`), encoded without a decode."""
-        enc = encoded(_corner(base, fixed, k, preset))
-        return len(enc.data) - enc.shared_bytes
+    corners: dict = {}
+
+    def cannot_beat(k: int, preset: str) -> bool:
+        """Whether the smallest file the search could write with ``k`` geodesics and the ``preset``
+        end joints (see :func:`smallest_pga_bytes`; encoded once, without a decode) is no smaller
+        than ``bytes_to_beat`` (False without it, or where that corner cannot be encoded)."""
+        if bytes_to_beat is None:
+            return False
+        if (k, preset) not in corners:
+            try:
+                enc = encoded(_corner(base, fixed, k, preset))
+                corners[k, preset] = len(enc.data) - enc.shared_bytes
+            except JaxmocError:  # e.g. a ratio no reader accepts: finer trials may still encode
+                corners[k, preset] = 0
+        return corners[k, preset] >= bytes_to_beat
 
     def margin(d, end_max, all_max) -> float:
         """The largest of measured / target over the targets given: the targets are met at <= 1."""
@@ -165,9 +178,11 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
         constraints = 3 * len(skel.end_points(preset)) + 3
         preset_ks = [k for k in k_list if k <= constraints] or k_list[:1]
         feasible_k, fine, previous = [], None, None  # margins of the last two k probes, at fine steps
+        cut = False  # whether a k's corner could not beat the file in hand
         for i, k in enumerate(preset_ks):
-            if bytes_to_beat is not None and corner_bytes(k, preset) >= bytes_to_beat:
-                break  # no file of this k, of a larger one, or of these end joints can beat the one in hand
+            if cannot_beat(k, preset):
+                cut = True  # no file of this k, or of a larger one, of these end joints can beat the one in hand
+                break
             settings = dataclasses.replace(base, geodesics=k, end_joints=preset,
                                            **{f: v for f, v in FINE.items() if f not in fixed})
             record = trial(settings)
@@ -178,8 +193,9 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
                 break
             if fallback and previous is not None and fine > 1 and fine > FLAT * previous:
                 break  # more geodesics did not help: the end joints are what is missing, try more of them
-        if not feasible_k and fallback:
+        if not feasible_k and fallback and not cut:
             presets.append(fallback.pop(0))  # too few end joints for this target: add more
+        feasible_k = [k for k in feasible_k if not cannot_beat(k, preset)]
         drops = [base.drop_levels] if "drop_levels" in fixed else DROP_CANDIDATES
         combos = [(k, drop) for k in feasible_k for drop in drops]
         for n, (k, drop) in enumerate(combos):
@@ -198,6 +214,9 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
     if best is None:
         if not any(t["decoded"] for t in trials):
             raise JaxmocError(f"no PGA/IK file could be smaller than the {bytes_to_beat} bytes in hand")
+        if corners and any(c >= bytes_to_beat for c in corners.values()):
+            raise JaxmocError(f"no PGA/IK settings tried reach the targets in fewer than the {bytes_to_beat} bytes in hand "
+                              f"(best distortion seen {min(t['distortion'] for t in trials if t['decoded']):.2f})")
         raise JaxmocError(
             f"no PGA/IK settings tried reach distortion {target_distortion} / end-joint error {max_end_joint_error_cm} cm"
             f" / error {max_error_cm} cm on this clip "
@@ -226,8 +245,9 @@ def smallest_pga_bytes(motion: Motion, base: CodecSettings = CodecSettings(), fi
 
 def _corner(base: CodecSettings, fixed: set[str], geodesics: int, end_joints: str) -> CodecSettings:
     """``base`` at the corner of the search space for ``geodesics`` and ``end_joints``: the most
-    dropped levels, steps at the scale search's coarsest (the fields in ``fixed`` as ``base`` has them)."""
-    corner = {"geodesics": geodesics, "drop_levels": max(DROP_CANDIDATES), "end_joints": end_joints,
+    dropped levels (the search's, or the k probes' ``base.drop_levels`` where more), steps at the
+    scale search's coarsest (the fields in ``fixed`` as ``base`` has them)."""
+    corner = {"geodesics": geodesics, "drop_levels": max(*DROP_CANDIDATES, base.drop_levels), "end_joints": end_joints,
               **{f: getattr(CodecSettings(), f) * ScaleSearch.HIGH for f in STEP_FIELDS}}
     return dataclasses.replace(base, **{f: v for f, v in corner.items() if f not in fixed})
 

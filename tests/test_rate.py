@@ -175,6 +175,30 @@ def test_a_file_in_hand_that_the_search_could_beat_leaves_the_search_as_it_was(w
     assert again.encoded.data == chosen.encoded.data
 
 
+def test_a_k_whose_smallest_file_cannot_beat_the_one_in_hand_is_neither_probed_nor_searched(walk):
+    """``k`` free: with the file in hand as large as the second candidate's corner, only the first
+    ``k`` is probed and searched (a larger ``k``, and a larger end-joint set in its place, are not)."""
+    import dataclasses
+
+    from jaxmoc.codec import encode
+    from jaxmoc.kinematics import reference_positions
+    from jaxmoc.rate import _corner, _k_candidates
+
+    base, fixed = CodecSettings(ik=IK), {"ik"}
+    ks = [k for k in _k_candidates(walk, reference_positions(walk), 3 * (walk.skeleton.num_joints - 1), 12.0) if k <= 18]
+    corner = [len(encode(walk, _corner(base, fixed, k, "merged")).data) for k in ks[:2]]
+    assert corner[0] < corner[1]  # more geodesics, more model bytes
+    seen = []
+    try:
+        result = choose_settings(walk, 12.0, None, base, fixed=fixed, bytes_to_beat=corner[1],
+                                 on_trial=lambda trial, planned: seen.append(trial))
+        assert len(result.encoded.data) == min(t["bytes"] for t in seen if t["ok"])
+    except JaxmocError as e:
+        assert "bytes in hand" in str(e)
+    assert seen and {t["settings"].geodesics for t in seen} == {ks[0]}
+    assert {t["settings"].end_joints for t in seen} == {"merged"}
+
+
 def test_no_probe_is_decoded_where_no_file_of_the_search_can_beat_the_one_in_hand(walk):
     """Where the corner of the search space for the first ``k`` (and so every larger one, and every
     larger end-joint set) is no smaller than the file in hand, nothing is decoded at all."""
