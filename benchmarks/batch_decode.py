@@ -22,9 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("JAXMOC_DATA", ROOT.parent / "shared" / "data" / "cmu"))
-RESULTS = ROOT / "benchmarks" / "results"
+from paths import DATA, RESULTS, ROOT
 WORK = Path.home() / ".cache" / "jaxmoc" / "bench"
 CLIPS = ["bvh/131_01_max.bvh", "bvh/131_02_max.bvh", "bvh/94_01_max.bvh"]
 LENGTH, BATCH = 64, 256

@@ -15,14 +15,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("JAXMOC_DATA", ROOT.parent / "shared" / "data" / "cmu"))
+from paths import DATA, ROOT
 BOUNDS = (0.01, 0.1, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0)
 
 # DESIGN.md §5: ACL v2.1.0's whole curve, (float32-channel ratio, max error cm over all joints,

@@ -24,8 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-RESULTS = ROOT / "benchmarks" / "results"
+from paths import RESULTS, ROOT
 
 #: run in the new process: the CLI's own main, then what it built, as JSON on the last line
 COUNTING_RUN = """

@@ -15,13 +15,10 @@ information not counted: about 2-3 bytes a block, 320 blocks). Writes
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("JAXMOC_DATA", ROOT.parent / "shared" / "data" / "cmu"))
+from paths import DATA, ROOT
 
 
 def blocks_of(data: bytes):

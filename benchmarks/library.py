@@ -20,7 +20,6 @@ Writes ``benchmarks/results/library.json`` and ``library.md``.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import tempfile
@@ -28,9 +27,7 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("JAXMOC_DATA", ROOT.parent / "shared" / "data" / "cmu"))
-RESULTS = ROOT / "benchmarks" / "results"
+from paths import DATA, RESULTS, ROOT
 FIXED = ["-k", "12", "--drop-levels", "3", "--step", "2"]
 TARGET = 5.1
 PROJECTED_CLIPS = 2500

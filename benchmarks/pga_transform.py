@@ -19,13 +19,10 @@ Writes ``benchmarks/results/pga_transform.md``.
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("JAXMOC_DATA", ROOT.parent / "shared" / "data" / "cmu"))
+from paths import DATA, ROOT
 CLIPS = (("131_02 walk", "bvh/131_02_max.bvh"), ("05_20 dance", "bvh/05_20_mb.bvh"))
 BOUNDS = (0.1, 1.0, 5.0)
 GEODESICS = (4, 8, 16)

@@ -13,14 +13,10 @@ probe is skipped where the projection misses the bound that many times over. Wri
 from __future__ import annotations
 
 import json
-import os
 import sys
 import time
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("JAXMOC_DATA", ROOT.parent / "shared" / "data" / "cmu"))
-RESULTS = ROOT / "benchmarks" / "results"
+from paths import DATA, RESULTS, ROOT
 
 
 def main():

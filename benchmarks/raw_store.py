@@ -11,12 +11,8 @@ raw store, and what the encoder wrote (the smaller of the two that keeps the bou
 from __future__ import annotations
 
 import json
-import os
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("JAXMOC_DATA", ROOT.parent / "shared" / "data" / "cmu"))
-RESULTS = ROOT / "benchmarks" / "results"
+from paths import DATA, RESULTS, ROOT
 CLIPS = ["bvh/131_02_max.bvh", "bvh/05_20_mb.bvh", "bvh/60_01_salsa_daz.bvh",
          "noncmu/bandai_dataset-2_walk_elderly_004.bvh", "bvh/131_01_max.bvh"]
 FRAMES, BOUNDS = (1, 2, 4, 8), (0.01, 0.1, 1.0)

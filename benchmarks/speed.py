@@ -22,9 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("JAXMOC_DATA", ROOT.parent / "shared" / "data" / "cmu"))
-RESULTS = ROOT / "benchmarks" / "results"
+from paths import DATA, RESULTS, ROOT
 TABLE1 = json.loads((RESULTS / "table1.json").read_text())
 
 

@@ -14,15 +14,13 @@ from __future__ import annotations
 import argparse
 import json
 import lzma
-import os
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("JAXMOC_DATA", ROOT.parent / "shared" / "data" / "cmu"))
+from paths import DATA, ROOT
 
 CLIPS = [
     # name, file, skeleton, kind

@@ -14,16 +14,13 @@ picture ``viewer.png`` (the dance against its decode at its worst frame, colours
 from __future__ import annotations
 
 import json
-import os
 import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("JAXMOC_DATA", ROOT.parent / "shared" / "data" / "cmu"))
-RESULTS = ROOT / "benchmarks" / "results"
+from paths import DATA, RESULTS, ROOT
 sys.path.insert(0, str(ROOT / "tests"))  # the tests' browser helper: one way of driving Chromium
 
 CLIPS = {"131_02 walk": None, "94_xx Indian dance": DATA / "bvh" / "94_xx_indian04_daz.bvh"}

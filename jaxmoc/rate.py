@@ -214,7 +214,7 @@ def choose_settings(motion: Motion, target_distortion: float | None, max_end_joi
     if best is None:
         if not any(t["decoded"] for t in trials):
             raise JaxmocError(f"no PGA/IK file could be smaller than the {bytes_to_beat} bytes in hand")
-        if corners and any(c >= bytes_to_beat for c in corners.values()):
+        if any(c >= bytes_to_beat for c in corners.values()):
             raise JaxmocError(f"no PGA/IK settings tried reach the targets in fewer than the {bytes_to_beat} bytes in hand "
                               f"(best distortion seen {min(t['distortion'] for t in trials if t['decoded']):.2f})")
         raise JaxmocError(

@@ -48,8 +48,8 @@ from ..pyramid import (ROTATION_SPACES, level_space, analyze, exp_at, interleave
                        quantize, quantize_coarsest, synthesize)
 from ..skeleton import Motion, Skeleton
 from .budget import FrameErrors
-from .header import (LIMITS, MAX_COORDINATE, check_limits, check_packed_ratio, parse_skeleton_text, read_sections,
-                     read_skeleton, require, skeleton_text)
+from .header import (LIMITS, MAX_COORDINATE, RAW_VALUES, check_limits, check_packed_ratio, parse_skeleton_text,
+                     read_sections, read_skeleton, require, skeleton_text)
 from .layout import Layout, default_levels, split_motion
 
 __all__ = ["BoundedSettings", "BoundedEncoded", "lever_arms", "analytic_steps", "encode_bounded", "read_bounded",
@@ -63,8 +63,6 @@ REPRESENTATION = "bounded"
 DECODE_TOLERANCE_CM = 1e-4
 #: Closed-loop rounds that may tighten every step before the encoder gives up.
 MAX_TIGHTENING = 30
-#: ``tracks.values`` of a raw store (format version 5): the tracks' samples as float32, no codes.
-RAW_VALUES = "float32"
 RAW_VALUE_BYTES = 4
 #: A raw store has no pyramid level, so no prediction: it is decoded as a chordal file of no level
 #: (by the window programs the coded files of its skeleton use, not a second set).
@@ -659,9 +657,10 @@ def encode_bounded(motion: Motion, settings: BoundedSettings, *, reference=None)
         values = tracks.raw_values()
         raw_error = max_error_cm(reference, decode_bounded(_pack_raw(motion, skeleton, split.animated, values,
                                                                      settings.max_error_cm, 0.0)))
-        stored = _pack_raw(motion, skeleton, split.animated, values, settings.max_error_cm, raw_error)
-        if raw_error <= bound and len(stored) < len(data):
-            data, measured, raw = stored, raw_error, True
+        if raw_error <= bound:
+            stored = _pack_raw(motion, skeleton, split.animated, values, settings.max_error_cm, raw_error)
+            if len(stored) < len(data):
+                data, measured, raw = stored, raw_error, True
     return BoundedEncoded(data, settings, measured, float(steps[0] / analytic[0]), trials, time.perf_counter() - start,
                           raw)
 
@@ -822,7 +821,6 @@ def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
         bound, measured = meta["bound_cm"], meta["encoder_max_error_cm"]
     except (ValueError, KeyError, TypeError, OverflowError, AttributeError) as e:
         raise JmocFormatError(path, meta_offset, f"header is malformed ({e.__class__.__name__}: {e})") from None
-    require(not raw or tracks["values"] == RAW_VALUES, path, meta_offset, f"unknown track values {tracks.get('values')!r}")
     require(1 <= frames <= LIMITS["frames"], path, meta_offset, f"absurd frame count {frames}")
     require(type(levels) is int and 0 <= levels <= min(LIMITS["levels"], max_levels(frames)), path, meta_offset,
             "bad pyramid levels")
@@ -839,7 +837,7 @@ def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
     if raw:
         require(levels == 0 and "steps" not in tracks and "rotation_space" not in tracks, path, meta_offset,
                 "a raw store has pyramid levels, steps or a rotation space")
-        return _read_raw(sections, meta, skeleton, frame_time, animated, with_translations, path)
+        return _read_raw(sections, meta, frames, skeleton, frame_time, animated, with_translations, path)
     every = np.concatenate([[root_step], rotation_steps.reshape(-1), translation_steps.reshape(-1)])
     require(rotation_steps.shape == (j,) and translation_steps.shape == (len(animated),), path, meta_offset,
             f"step counts ({rotation_steps.size} rotations, {translation_steps.size} translations) do not match "
@@ -865,10 +863,11 @@ def read_bounded(sections: dict, meta: dict, path=None) -> BoundedStored:
                          with_translations)
 
 
-def _read_raw(sections: dict, meta: dict, skeleton: Skeleton, frame_time: float, animated, with_translations: bool,
-              path) -> BoundedStored:
-    """:func:`read_bounded` of a raw store: its float32 values are the coarsest (only) level."""
-    layout = Layout.bounded(int(meta["frames"]), 0, skeleton.num_joints, len(animated), RAW_SPACE)
+def _read_raw(sections: dict, meta: dict, frames: int, skeleton: Skeleton, frame_time: float, animated,
+              with_translations: bool, path) -> BoundedStored:
+    """:func:`read_bounded` of a raw store (its ``values`` checked by
+    :func:`~jaxmoc.codec.header.read_meta`): its float32 values are the coarsest (only) level."""
+    layout = Layout.bounded(frames, 0, skeleton.num_joints, len(animated), RAW_SPACE)
     code_raw, code_offset = sections[b"CODE"]
     expected = layout.count()
     require(len(code_raw) == RAW_VALUE_BYTES * expected, path, code_offset,

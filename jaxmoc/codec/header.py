@@ -32,6 +32,9 @@ LIMITS = {"frames": 10_000_000, "joints": 2_000, "end_points": 500, "geodesics":
 CM_PER_UNIT_RANGE = (1e-4, 1e4)
 #: The sections of every file.
 SECTIONS = (b"META", b"SKEL", b"CODE")
+#: ``tracks.values`` of a raw store (format version 5, :mod:`jaxmoc.codec.bounded`): the tracks'
+#: samples as float32, no codes.
+RAW_VALUES = "float32"
 #: What a version-2 header may name as its representation.
 REPRESENTATIONS = ("pga", "bounded")
 #: The tag of a pose model kept in a section of its own (format version 3).
@@ -124,7 +127,7 @@ def read_meta(sections: dict, path, version: int = 1, file_bytes: int | None = N
             require(version >= 4, path, offset, f"a version-{version} header names a rotation space")
         if "values" in tracks:  # a raw store (jaxmoc.codec.bounded)
             require(version >= 5, path, offset, f"a version-{version} header stores float32 values")
-            require(tracks["values"] == "float32", path, offset, f"unknown track values {tracks['values']!r}")
+            require(tracks["values"] == RAW_VALUES, path, offset, f"unknown track values {tracks['values']!r}")
             # its CODE section holds every value as it is: 12 bytes a frame for the root alone
             require(12 * frames <= len(sections[b"CODE"][0]), path, offset,
                     f"{frames} frames of float32 values cannot fit in {len(sections[b'CODE'][0])} bytes")
